@@ -1,0 +1,19 @@
+.PHONY: setup test test-all demo bench
+
+setup:
+	bash scripts/setup.sh
+
+# Fast CPU test suite (what CI runs).
+test: setup
+	HF_HUB_OFFLINE=1 MUJOCO_GL=egl .venv/bin/python -m pytest -q -m "not slow"
+
+# Everything, the long CLI runs included.
+test-all: setup
+	HF_HUB_OFFLINE=1 MUJOCO_GL=egl .venv/bin/python -m pytest -q
+
+# Record a small sim dataset, train awm_vla, evaluate it with lerobot-eval, print a rationale.
+demo: setup
+	HF_HUB_OFFLINE=1 MUJOCO_GL=egl bash examples/demo.sh
+
+bench: setup
+	HF_HUB_OFFLINE=1 MUJOCO_GL=egl .venv/bin/python benchmarks/bench_policy_overhead.py

@@ -1,0 +1,1 @@
+"""Simulator suites registered as LeRobot env types on import (Meta-World language suite, ALOHA bimanual)."""
