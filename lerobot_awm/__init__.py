@@ -1,3 +1,8 @@
 """AWM-VLA for LeRobot: the `awm_vla` policy type and the `awm_*` simulator env types."""
 
 from . import envs  # noqa: F401  (registers the env types)
+from .configuration_awm_vla import AWMVLAConfig
+from .modeling_awm_vla import AWMVLAPolicy
+from .processor_awm_vla import make_awm_vla_pre_post_processors
+
+__all__ = ["AWMVLAConfig", "AWMVLAPolicy", "make_awm_vla_pre_post_processors"]
