@@ -80,7 +80,7 @@ def test_lerobot_train_then_lerobot_eval_end_to_end(tmp_path):
     run_cli([
         BIN / "lerobot-train", "--policy.type=awm_vla", "--policy.device=cpu", "--policy.push_to_hub=false",
         "--dataset.repo_id=local/tiny_pusht", f"--dataset.root={dataset_root}", f"--output_dir={out_dir}",
-        "--steps=3", "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1", "--eval_freq=0",
+        "--steps=3", "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1",
         "--wandb.enable=false", *TINY_POLICY_FLAGS,
     ], cwd=tmp_path)
     checkpoint = out_dir / "checkpoints" / "last" / "pretrained_model"
