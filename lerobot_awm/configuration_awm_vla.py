@@ -10,10 +10,12 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from .objects import is_object_key
+from .loss_weighting import LOSS_WEIGHTINGS
+from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key, is_object_key
 
 VISION_BACKBONES = ("cnn", "pretrained")
-LOSS_WEIGHTINGS = ("fixed",)
+OBJECT_TARGET_SOURCES = ("state", "pixels")
+MGDA_NORMALIZATIONS = ("none", "l2", "loss", "loss+")
 
 
 @PreTrainedConfig.register_subclass("awm_vla")
@@ -47,7 +49,8 @@ class AWMVLAConfig(PreTrainedConfig):
         num_vl_queries (int): Learnable Q-former queries, i.e. vision-language tokens given to the DiT and the
             number of global alignment targets.
         dit_layers (int): DiT blocks; even blocks cross-attend to the vision-language tokens, odd blocks self-attend.
-        num_future_tokens (int): Learnable future tokens M placed between the state token and the action tokens.
+        num_future_tokens (int): Learnable future tokens M placed between the state token and the action tokens;
+            with alignment off they stay unsupervised (as in GR00T N1.5), and 0 removes them.
         alignment_layer (int): Future-token activations are read after this many DiT blocks (FLARE: 6 of 8).
         dropout (float): Dropout in attention and MLP layers.
         num_inference_steps (int): Euler steps from noise to actions at inference.
@@ -57,8 +60,18 @@ class AWMVLAConfig(PreTrainedConfig):
         time_sampling_offset (float): See time_sampling_scale.
         global_alignment (bool): Align future tokens with the EMA embedding of the future frame (off = policy-only).
         future_offset (int): H, how many frames ahead the alignment target is taken.
-        loss_weighting (str): How the losses are combined; "fixed" uses the weights below.
+        object_alignment (bool | None): Align decoded per-object embeddings with object embeddings of the
+            current and future frames; None turns it on exactly when the dataset has `observation.objects.*`.
+        object_target_source (str): "state" (object pose and identity) or "pixels" (EMA camera tokens pooled in
+            each object's box, plus identity) for the object target embeddings.
+        loss_weighting (str): "fixed" (the weights below), "mgda" (exact min-norm weights from per-loss
+            gradients of the shared parameters) or "mgda_ub" (gradients of the shared representation: cheap).
+        mgda_normalization (str): Gradient normalisation before the min-norm solve: "none", "l2", "loss", "loss+".
         global_alignment_weight (float): Weight of the global alignment loss under loss_weighting="fixed".
+        object_alignment_weight (float): Weight of the object alignment loss under loss_weighting="fixed".
+        rationales (bool): Decode the future tokens into object-centric rationales at inference (last_rationale).
+        rationale_dir (str | None): Directory where each episode's rationales are written as JSON (eval runs).
+        rationale_move_threshold (float): Predicted displacement (m) above which a rationale says an object moves.
         ema_decay (float): Rate of the target encoder's EMA (target <- decay * target + (1 - decay) * online);
             1.0 keeps the target frozen at its initialisation.
         optimizer_lr (float): Peak AdamW learning rate.
@@ -102,7 +115,7 @@ class AWMVLAConfig(PreTrainedConfig):
     qformer_layers: int = 1  # Q-former layers compressing the fused tokens into num_vl_queries tokens
     num_vl_queries: int = 32  # Q-former queries = vision-language tokens = global alignment targets
     dit_layers: int = 8  # DiT blocks (even: cross-attention to VL tokens, odd: self-attention)
-    num_future_tokens: int = 32  # Learnable future tokens M in the DiT sequence
+    num_future_tokens: int = 32  # Learnable future tokens M in the DiT sequence (0: none, policy-only)
     alignment_layer: int = 6  # Future-token activations are read after this many DiT blocks
     dropout: float = 0.0  # Dropout in attention and MLP layers
 
@@ -116,8 +129,15 @@ class AWMVLAConfig(PreTrainedConfig):
     # World model
     global_alignment: bool = True  # Align future tokens with the EMA embedding of the future frame
     future_offset: int = 16  # H: frames ahead of the current one that the alignment target is taken from
-    loss_weighting: str = "fixed"  # How the losses are combined: "fixed"
+    object_alignment: bool | None = None  # Object-centric alignment; None = on iff the dataset has observation.objects.*
+    object_target_source: str = "state"  # Object target embeddings from "state" (pose + identity) or "pixels" (EMA tokens in boxes)
+    loss_weighting: str = "mgda_ub"  # "fixed", "mgda" (exact, shared parameters) or "mgda_ub" (shared representation)
+    mgda_normalization: str = "none"  # Gradient normalisation for MGDA: "none", "l2", "loss", "loss+"
     global_alignment_weight: float = 0.2  # Weight of the global alignment loss when loss_weighting="fixed"
+    object_alignment_weight: float = 0.2  # Weight of the object alignment loss when loss_weighting="fixed"
+    rationales: bool = True  # Decode future tokens into object-centric rationales at inference
+    rationale_dir: str | None = None  # Write each episode's rationales as JSON here (e.g. next to eval_info.json)
+    rationale_move_threshold: float = 0.02  # Predicted displacement (m) above which an object "moves"
     ema_decay: float = 0.995  # Target-encoder EMA rate; 1.0 = frozen target
 
     # Optimizer / scheduler presets
@@ -164,9 +184,13 @@ class AWMVLAConfig(PreTrainedConfig):
         require(self.qformer_layers >= 1, "qformer_layers", "a positive integer")
         require(self.num_vl_queries >= 1, "num_vl_queries", "a positive integer")
         require(self.dit_layers >= 2, "dit_layers", "at least 2 (one cross-attention and one self-attention block)")
-        require(self.num_future_tokens >= 1, "num_future_tokens", "a positive integer")
         require(
-            self.num_vl_queries % self.num_future_tokens == 0,
+            self.num_future_tokens >= (1 if self.uses_future_frames else 0),
+            "num_future_tokens",
+            "a positive integer with alignment on (0, no future tokens, is allowed for a policy-only model)",
+        )
+        require(
+            not self.uses_future_frames or self.num_vl_queries % self.num_future_tokens == 0,
             "num_future_tokens",
             f"a divisor of num_vl_queries={self.num_vl_queries} (targets are pooled in equal groups per future token)",
         )
@@ -183,7 +207,11 @@ class AWMVLAConfig(PreTrainedConfig):
         )
         require(self.future_offset >= 1, "future_offset", "a positive number of frames")
         require(self.loss_weighting in LOSS_WEIGHTINGS, "loss_weighting", f"one of {LOSS_WEIGHTINGS}")
+        require(self.object_target_source in OBJECT_TARGET_SOURCES, "object_target_source", f"one of {OBJECT_TARGET_SOURCES}")
+        require(self.mgda_normalization in MGDA_NORMALIZATIONS, "mgda_normalization", f"one of {MGDA_NORMALIZATIONS}")
         require(self.global_alignment_weight >= 0, "global_alignment_weight", "non-negative")
+        require(self.object_alignment_weight >= 0, "object_alignment_weight", "non-negative")
+        require(self.rationale_move_threshold > 0, "rationale_move_threshold", "positive (metres)")
         require(0.0 <= self.ema_decay <= 1.0, "ema_decay", "in [0, 1]")
 
     # --- LeRobot hooks -------------------------------------------------------------------------------
@@ -207,7 +235,17 @@ class AWMVLAConfig(PreTrainedConfig):
 
     @property
     def uses_future_frames(self) -> bool:
-        return self.global_alignment
+        # object_alignment=None may still turn on once the dataset's features are known.
+        return self.global_alignment or self.object_alignment is not False
+
+    @property
+    def num_objects(self) -> int:
+        present = self.input_features.get(OBJECTS_PRESENT)
+        return present.shape[0] if present is not None else 0
+
+    def box_camera_keys(self) -> list[str]:
+        """Camera keys that have per-object boxes, in image_features order."""
+        return [key for key in self.image_features if box_key(camera_name(key)) in self.input_features]
 
     @property
     def observation_delta_indices(self) -> list[int] | None:
@@ -247,3 +285,24 @@ class AWMVLAConfig(PreTrainedConfig):
         for key, ft in self.input_features.items():
             if ft.type is FeatureType.VISUAL and key not in self.image_features:
                 raise ValueError(f"awm_vla: unsupported visual feature `{key}`.")
+        has_objects = all(k in self.input_features for k in (OBJECTS_PRESENT, OBJECTS_CLASS_ID, OBJECTS_POSE))
+        if self.object_alignment is None:
+            self.object_alignment = has_objects
+        if self.object_alignment and not has_objects:
+            raise ValueError(
+                f"awm_vla: object_alignment=True needs per-object annotations {OBJECTS_PRESENT}, {OBJECTS_CLASS_ID} and "
+                f"{OBJECTS_POSE} in the dataset (see lerobot_awm/objects.py); found {sorted(self.object_features)}."
+            )
+        if self.object_alignment and self.object_target_source == "pixels":
+            if self.vision_backbone != "cnn":
+                raise ValueError('awm_vla: object_target_source="pixels" pools CNN token grids; it needs vision_backbone="cnn".')
+            if not self.box_camera_keys():
+                raise ValueError(
+                    f'awm_vla: object_target_source="pixels" needs per-object boxes `{box_key("<camera>")}` for at '
+                    f"least one camera; found {sorted(self.object_features)}."
+                )
+
+
+def camera_name(image_key: str) -> str:
+    """`observation.images.front` -> `front`; `observation.image` -> `image`."""
+    return image_key.rsplit(".", 1)[-1]

@@ -14,9 +14,20 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from .alignment import FutureProjector, ema_update, masked_cosine_alignment, pool_targets
-from .configuration_awm_vla import AWMVLAConfig
+from .configuration_awm_vla import AWMVLAConfig, camera_name
 from .dit import FlowMatchingDiT
 from .language import InstructionEmbedder
+from .loss_weighting import combine_losses
+from .object_alignment import (
+    FixedObjectEmbedding,
+    ObjectDecoder,
+    ObjectReadout,
+    masked_object_cosine,
+    pool_tokens_in_boxes,
+    readout_loss,
+)
+from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key
+from .rationale import RationaleLog, decode_rationales
 from .vision import MultiCameraEncoder
 from .vl_encoder import VisionLanguageEncoder
 
@@ -68,8 +79,16 @@ class AWMVLAPolicy(PreTrainedPolicy):
         )
         if config.global_alignment:
             self.future_projector = FutureProjector(config.hidden_dim, config.hidden_dim)
+        if config.global_alignment or (config.object_alignment and config.object_target_source == "pixels"):
             # EMA target g: starts as a copy of the online encoder, never receives gradients.
             self.target_encoder = copy.deepcopy(self.vl_encoder).requires_grad_(False)
+        if config.object_alignment:
+            self.box_cameras = config.box_camera_keys()
+            self.object_embedding = FixedObjectEmbedding(config.hidden_dim)
+            self.object_decoder = ObjectDecoder(config.num_future_tokens, config.num_objects, config.hidden_dim, config.hidden_dim)
+            self.object_readout = ObjectReadout(config.hidden_dim, len(self.box_cameras))
+        self.last_rationale: list[dict] | None = None
+        self._rationale_log = RationaleLog(config.rationale_dir) if config.rationale_dir else None
         self.reset()
 
     # --- LeRobot API ---------------------------------------------------------------------------------
@@ -79,11 +98,17 @@ class AWMVLAPolicy(PreTrainedPolicy):
 
     def reset(self) -> None:
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
+        if getattr(self, "_rationale_log", None) is not None:
+            self._rationale_log.new_episode()
 
     def update(self) -> None:
         """Called by lerobot-train after every optimizer step: move the EMA target towards the encoder."""
-        if self.config.global_alignment:
+        if hasattr(self, "target_encoder"):
             ema_update(self.target_encoder, self.vl_encoder, self.config.ema_decay)
+
+    @property
+    def explains(self) -> bool:
+        return bool(self.config.object_alignment and self.config.rationales)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -109,47 +134,156 @@ class AWMVLAPolicy(PreTrainedPolicy):
         elif tuple(noise.shape) != shape:
             raise ValueError(f"awm_vla: `noise` has shape {tuple(noise.shape)}; expected {shape}.")
 
-        def velocity(x_t: Tensor, time: Tensor) -> Tensor:
-            return self.action_head(state, x_t, time, context)[0]
+        readouts: list[Tensor] = []
 
-        return euler_integrate(velocity, noise.to(state.device), self.config.num_inference_steps)
+        def velocity(x_t: Tensor, time: Tensor) -> Tensor:
+            v, readout = self.action_head(state, x_t, time, context)
+            readouts.append(readout)
+            return v
+
+        actions = euler_integrate(velocity, noise.to(state.device), self.config.num_inference_steps)
+        if self.explains:
+            # The last Euler step's future tokens, decoded into per-object predictions.
+            now, future = self.object_decoder(readouts[-1][:, self.action_head.future_slice])
+            self.last_rationale = decode_rationales(
+                self.object_readout(now), self.object_readout(future), [camera_name(k) for k in self.box_cameras],
+                self.config.rationale_move_threshold,
+            )
+            if self._rationale_log is not None:
+                self._rationale_log.append(self.last_rationale)
+        return actions
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
-        """Training loss: flow matching on the action chunk plus the weighted global alignment loss."""
+        """Training loss: flow matching plus the alignment losses, combined by `loss_weighting`.
+
+        A batch without `action` (video only, e.g. human demonstrations) trains the alignment losses alone:
+        the DiT then runs on pure noise at time 1 to produce the future-token activations.
+        """
         cfg = self.config
-        if ACTION not in batch:
+        action_free = ACTION not in batch
+        if action_free and not cfg.uses_future_frames:
             raise ValueError(f"awm_vla.forward: the batch has no `{ACTION}`; expected (B, {cfg.chunk_size}, action_dim).")
         images, state, future = self._current_and_future(batch, need_future=cfg.uses_future_frames)
         language, language_mask = self._instruction_tokens(batch, state.shape[0])
         context = self.vl_encoder(images, language, language_mask)  # (B, Q, D)
 
-        actions = self._check_actions(batch[ACTION], state.shape[0])  # (B, chunk, A)
-        noise = sample_noise(actions.shape, actions.device)
-        time = sample_time_beta(
-            actions.shape[0], actions.device, alpha=cfg.time_sampling_alpha, beta=cfg.time_sampling_beta,
-            scale=cfg.time_sampling_scale, offset=cfg.time_sampling_offset,
-        )  # (B,)
-        t = time[:, None, None]
-        noisy_actions = t * noise + (1.0 - t) * actions
+        batch_size, action_dim = state.shape[0], cfg.action_feature.shape[0]
+        if action_free:
+            noisy_actions = sample_noise((batch_size, cfg.chunk_size, action_dim), state.device)
+            time = torch.ones(batch_size, device=state.device)
+        else:
+            actions = self._check_actions(batch[ACTION], batch_size)  # (B, chunk, A)
+            noise = sample_noise(actions.shape, actions.device)
+            time = sample_time_beta(
+                batch_size, actions.device, alpha=cfg.time_sampling_alpha, beta=cfg.time_sampling_beta,
+                scale=cfg.time_sampling_scale, offset=cfg.time_sampling_offset,
+            )  # (B,)
+            t = time[:, None, None]
+            noisy_actions = t * noise + (1.0 - t) * actions
         velocity, readout = self.action_head(state, noisy_actions, time, context)
+        future_activations = readout[:, self.action_head.future_slice]  # (B, M, D)
 
-        action_valid = ~batch[ACTION_IS_PAD] if ACTION_IS_PAD in batch else torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device)
-        squared_error = F.mse_loss(velocity, noise - actions, reduction="none")  # (B, chunk, A)
-        weight = action_valid.unsqueeze(-1).to(squared_error.dtype).expand_as(squared_error)
-        loss_fm = (squared_error * weight).sum() / weight.sum().clamp(min=1.0)
-        loss = loss_fm
-        info = {"loss_fm": loss_fm.item()}
+        losses: dict[str, Tensor] = {}
+        info: dict[str, float] = {}
+        if not action_free:
+            action_valid = ~batch[ACTION_IS_PAD] if ACTION_IS_PAD in batch else torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device)
+            squared_error = F.mse_loss(velocity, noise - actions, reduction="none")  # (B, chunk, A)
+            weight = action_valid.unsqueeze(-1).to(squared_error.dtype).expand_as(squared_error)
+            losses["fm"] = (squared_error * weight).sum() / weight.sum().clamp(min=1.0)
 
-        if cfg.global_alignment:
+        target_tokens = None
+        if hasattr(self, "target_encoder"):
             future_images, future_valid = future
             with torch.no_grad():
-                target = self.target_encoder(future_images, language, language_mask)  # (B, Q, D)
-            predicted = self.future_projector(readout[:, self.action_head.future_slice])  # (B, M, D)
-            loss_align, mean_cosine = masked_cosine_alignment(predicted, pool_targets(target, cfg.num_future_tokens), future_valid)
-            loss = loss + cfg.global_alignment_weight * loss_align
-            info.update(loss_align=loss_align.item(), align_cosine=mean_cosine.item(),
-                        align_valid_fraction=future_valid.float().mean().item())
+                target, target_tokens = self.target_encoder(future_images, language, language_mask, return_camera_tokens=True)
+        if cfg.global_alignment:
+            predicted = self.future_projector(future_activations)  # (B, M, D)
+            losses["align"], mean_cosine = masked_cosine_alignment(predicted, pool_targets(target, cfg.num_future_tokens), future[1])
+            info.update(align_cosine=mean_cosine.item(), align_valid_fraction=future[1].float().mean().item())
+
+        extra = torch.zeros((), device=state.device)
+        if cfg.object_alignment:
+            losses["obj"], extra, object_info = self._object_losses(batch, images, future, future_activations, target_tokens, language, language_mask)
+            info.update(object_info)
+
+        loss, weights = combine_losses(
+            losses, cfg.loss_weighting,
+            {"fm": 1.0, "align": cfg.global_alignment_weight, "obj": cfg.object_alignment_weight},
+            shared_parameters=self._shared_parameters() if cfg.loss_weighting == "mgda" else None,
+            shared_representation=readout, normalize=cfg.mgda_normalization,
+        )
+        loss = loss + extra  # the readout head's own loss: no parameter in common with the others
+        info.update({f"loss_{name}": value.item() for name, value in losses.items()})
+        info.update({f"weight_{name}": value for name, value in weights.items()})
         return loss, info
+
+    def _shared_parameters(self) -> list[torch.nn.Parameter]:
+        """Parameters every loss depends on: the encoder and the DiT up to the readout layer (exact MGDA)."""
+        head = self.action_head
+        shared = [*self.vl_encoder.parameters(), *head.state_proj.parameters(), *head.action_in.parameters(),
+                  head.action_position, *head.time_embed.parameters()]
+        if head.future_tokens is not None:
+            shared.append(head.future_tokens)
+        for block in head.blocks[: head.readout_layer]:
+            shared.extend(block.parameters())
+        return shared
+
+    def _object_losses(self, batch, images, future, future_activations, future_camera_tokens, language, language_mask):
+        """L_obj over the current and future frames' objects, and the readout head's supervised loss."""
+        cfg = self.config
+        future_images, future_valid = future
+        for key in (OBJECTS_PRESENT, OBJECTS_CLASS_ID, OBJECTS_POSE, *[box_key(camera_name(k)) for k in self.box_cameras]):
+            if key not in batch or batch[key].ndim < 3 or batch[key].shape[1] < 2:
+                raise ValueError(
+                    f"awm_vla: object_alignment needs `{key}` for the current and the future frame, shape (B, 2, K, ...); "
+                    f"got {tuple(batch[key].shape) if key in batch else 'nothing'}."
+                )
+        present = batch[OBJECTS_PRESENT] > 0.5  # (B, 2, K)
+        class_id, pose = batch[OBJECTS_CLASS_ID], batch[OBJECTS_POSE]  # (B, 2, K), (B, 2, K, 7)
+        boxes = [batch[box_key(camera_name(k))] for k in self.box_cameras]  # each (B, 2, K, 4)
+        valid = present.clone()
+        valid[:, 1] &= future_valid[:, None]
+
+        if cfg.object_target_source == "state":
+            targets = self.object_embedding(pose, class_id)  # (B, 2, K, D)
+        else:
+            with torch.no_grad():
+                _, current_camera_tokens = self.target_encoder(images, language, language_mask, return_camera_tokens=True)
+            per_frame = []
+            for frame, tokens in enumerate((current_camera_tokens, future_camera_tokens)):
+                pooled, seen = self._pool_objects(tokens, [b[:, frame] for b in boxes])
+                per_frame.append(pooled + self.object_embedding.identity_embedding(class_id[:, frame]))
+                valid[:, frame] &= seen
+            targets = torch.stack(per_frame, dim=1)  # (B, 2, K, D)
+
+        predicted_now, predicted_future = self.object_decoder(future_activations)  # (B, K, D) each
+        predicted = torch.stack([predicted_now, predicted_future], dim=1)  # (B, 2, K, D)
+        loss_obj, mean_cosine = masked_object_cosine(predicted.flatten(1, 2), targets.flatten(1, 2), valid.flatten(1, 2))
+
+        if boxes:
+            stacked = torch.stack(boxes, dim=3)  # (B, 2, K, C, 4)
+            centers = torch.stack([(stacked[..., 0] + stacked[..., 2]) / 2, (stacked[..., 1] + stacked[..., 3]) / 2], dim=-1)
+            visible = (stacked[..., 2] > stacked[..., 0]) & (stacked[..., 3] > stacked[..., 1])  # (B, 2, K, C)
+        else:
+            centers = pose.new_zeros((*pose.shape[:3], 0, 2))
+            visible = torch.zeros(centers.shape[:-1], dtype=torch.bool, device=pose.device)
+        loss_readout = readout_loss(self.object_readout, targets.flatten(1, 2), pose.flatten(1, 2), class_id.flatten(1, 2),
+                                    centers.flatten(1, 2), visible.flatten(1, 2), valid.flatten(1, 2))
+        info = {"obj_cosine": mean_cosine.item(), "loss_readout": loss_readout.item(),
+                "obj_valid_fraction": valid.float().mean().item()}
+        return loss_obj, loss_readout, info
+
+    def _pool_objects(self, camera_tokens: Tensor, boxes: list[Tensor]) -> tuple[Tensor, Tensor]:
+        """Average each object's tokens over the cameras whose box covers it. Returns (B, K, D), (B, K)."""
+        encoder = self.target_encoder.cameras
+        per_camera = camera_tokens.view(camera_tokens.shape[0], len(encoder.camera_keys), encoder.tokens_per_camera, -1)
+        grid = encoder.grid_shape
+        total, seen_count = 0.0, 0.0
+        for key, box in zip(self.box_cameras, boxes, strict=True):
+            pooled, seen = pool_tokens_in_boxes(per_camera[:, encoder.camera_keys.index(key)], grid, box)
+            total = total + pooled * seen.unsqueeze(-1)
+            seen_count = seen_count + seen.float()
+        return total / torch.as_tensor(seen_count).clamp(min=1.0).unsqueeze(-1), torch.as_tensor(seen_count) > 0
 
     def generate_model_card(self, *args, **kwargs):
         card = super().generate_model_card(*args, **kwargs)

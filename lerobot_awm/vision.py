@@ -24,7 +24,11 @@ class ConvTokenizer(nn.Module):
 
     def forward(self, images: Tensor) -> Tensor:  # (N, 3, H, W) in [0, 1]
         features = self.proj(self.body(images * 2.0 - 1.0))  # (N, D, h, w)
-        return features.flatten(2).transpose(1, 2)  # (N, h*w, D)
+        return features.flatten(2).transpose(1, 2)  # (N, h*w, D), row-major over the (h, w) grid
+
+    def grid_shape(self, image_shape: tuple[int, int]) -> tuple[int, int]:
+        with torch.no_grad():
+            return tuple(self.body(torch.zeros(1, 3, *image_shape)).shape[-2:])
 
 
 class PretrainedTokenizer(nn.Module):
@@ -81,6 +85,8 @@ class MultiCameraEncoder(nn.Module):
         self.camera_embed = nn.Parameter(torch.zeros(len(self.camera_keys), 1, out_dim))
         self.position_embed = nn.Parameter(torch.randn(1, num_tokens, out_dim) * 0.02)
         self.tokens_per_camera = num_tokens
+        # Token grid (h, w) of one camera, for pooling tokens inside object boxes (CNN backbone only).
+        self.grid_shape = self.tokenizer.grid_shape(self.image_shape) if backbone == "cnn" else None
 
     def forward(self, images: dict[str, Tensor]) -> Tensor:
         """images: camera key -> (B, 3, H, W) in [0, 1]. Returns (B, n_cameras * tokens_per_camera, D)."""

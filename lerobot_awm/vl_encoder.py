@@ -25,12 +25,14 @@ class VisionLanguageEncoder(nn.Module):
         self.qformer = nn.ModuleList(QFormerBlock(dim, num_heads, mlp_ratio, dropout) for _ in range(qformer_layers))
         self.out_norm = nn.LayerNorm(dim)
 
-    def forward(self, images: dict[str, Tensor], language: Tensor, language_mask: Tensor) -> Tensor:
+    def forward(self, images: dict[str, Tensor], language: Tensor, language_mask: Tensor,
+                return_camera_tokens: bool = False) -> Tensor | tuple[Tensor, Tensor]:
         """images: key -> (B, 3, H, W); language: (B, T, E) frozen token embeddings; language_mask: (B, T) valid.
 
-        Returns (B, num_queries, D).
+        Returns (B, num_queries, D), and with `return_camera_tokens` also the camera tokens (B, Nv, D).
         """
-        vision_tokens = self.cameras(images) + self.modality_embed[0]  # (B, Nv, D)
+        camera_tokens = self.cameras(images)  # (B, Nv, D)
+        vision_tokens = camera_tokens + self.modality_embed[0]
         language_tokens = self.language_proj(language) + self.modality_embed[1]  # (B, T, D)
         tokens = torch.cat([vision_tokens, language_tokens], dim=1)  # (B, Nv + T, D)
         padding = torch.cat([torch.zeros(vision_tokens.shape[:2], dtype=torch.bool, device=tokens.device), ~language_mask], dim=1)
@@ -39,4 +41,5 @@ class VisionLanguageEncoder(nn.Module):
         queries = self.queries.expand(tokens.shape[0], -1, -1)  # (B, Q, D)
         for block in self.qformer:
             queries = block(queries, tokens, context_padding_mask=padding)
-        return self.out_norm(queries)
+        out = self.out_norm(queries)
+        return (out, camera_tokens) if return_camera_tokens else out

@@ -58,3 +58,40 @@ def inference_batch(config: AWMVLAConfig, batch_size: int = 2, seed: int = 1) ->
     batch = training_batch(config, batch_size, seed, with_future=False)
     del batch["action"], batch["action_is_pad"]
     return batch
+
+
+NUM_OBJECTS = 3
+BOX_KEY = "observation.objects.box.image"
+OBJECT_KEYS = ("observation.objects.present", "observation.objects.class_id", "observation.objects.pose", BOX_KEY)
+
+
+def object_features(num_objects: int = NUM_OBJECTS) -> dict:
+    return {
+        "observation.objects.present": PolicyFeature(FeatureType.STATE, (num_objects,)),
+        "observation.objects.class_id": PolicyFeature(FeatureType.STATE, (num_objects,)),
+        "observation.objects.pose": PolicyFeature(FeatureType.STATE, (num_objects, 7)),
+        BOX_KEY: PolicyFeature(FeatureType.STATE, (num_objects, 4)),
+    }
+
+
+def tiny_object_policy(seed: int = 0, **overrides) -> AWMVLAPolicy:
+    torch.manual_seed(seed)
+    config = tiny_config(**overrides)
+    config.input_features.update(object_features())
+    return AWMVLAPolicy(config)
+
+
+def add_objects(batch: dict, seed: int = 0) -> dict:
+    """Objects: a gripper, a puck and a goal, with boxes in the camera image, for the current and future frame."""
+    g = torch.Generator().manual_seed(seed)
+    b = batch["observation.state"].shape[0]
+    pose = torch.zeros(b, 2, NUM_OBJECTS, 7)
+    pose[..., :3] = torch.rand(b, 2, NUM_OBJECTS, 3, generator=g) * 0.4
+    pose[..., 3] = 1.0
+    corner = torch.rand(b, 2, NUM_OBJECTS, 2, generator=g) * 0.6
+    batch = dict(batch)
+    batch["observation.objects.present"] = torch.ones(b, 2, NUM_OBJECTS)
+    batch["observation.objects.class_id"] = torch.tensor([0.0, 1.0, 2.0]).expand(b, 2, NUM_OBJECTS).clone()
+    batch["observation.objects.pose"] = pose
+    batch[BOX_KEY] = torch.cat([corner, corner + 0.35], dim=-1)
+    return batch

@@ -122,7 +122,7 @@ def test_inference_reads_no_future_frame_and_runs_no_target_encoder(monkeypatch)
 
 
 def test_policy_only_requests_no_future_frames_and_has_no_alignment_parts():
-    config = tiny_config(global_alignment=False)
+    config = tiny_config(global_alignment=False, object_alignment=False)
     assert config.observation_delta_indices is None
     assert tiny_config().observation_delta_indices == [0, 3]
     policy = AWMVLAPolicy(config)

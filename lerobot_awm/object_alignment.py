@@ -1,0 +1,128 @@
+"""Object-centric decoupled alignment: target object embeddings, the decoder Psi, and the readout head.
+
+Per-object annotations (lerobot_awm/objects.py) are alignment targets only. The object embeddings o^k
+are produced without gradient, so the alignment cannot collapse them:
+  - `state` source: a fixed random feature map of the object's pose (Fourier features of its position,
+    its quaternion) plus a fixed identity embedding of its class.
+  - `pixels` source: the EMA target's camera tokens averaged inside the object's box in each camera,
+    plus the same identity embedding.
+Psi decodes the future-token activations into 2K per-object embeddings: K for the current frame and K for
+the frame H steps ahead, so that a rationale can say how each object moves between the two.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import Tensor, nn
+
+from .objects import OBJECT_VOCABULARY, POSE_DIM
+
+POSITION_FREQUENCIES = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)  # cycles per metre
+
+
+class FixedObjectEmbedding(nn.Module):
+    """Deterministic, untrained map from (pose, class) to an embedding; its weights are buffers."""
+
+    def __init__(self, dim: int, seed: int = 0):
+        super().__init__()
+        g = torch.Generator().manual_seed(seed)
+        in_dim = 3 * 2 * len(POSITION_FREQUENCIES) + 4
+        self.register_buffer("frequencies", torch.tensor(POSITION_FREQUENCIES) * 2 * math.pi)
+        self.register_buffer("w_pose", torch.randn(in_dim, dim, generator=g) / math.sqrt(in_dim))
+        self.register_buffer("w_out", torch.randn(dim, dim, generator=g) / math.sqrt(dim))
+        self.register_buffer("identity", torch.randn(len(OBJECT_VOCABULARY), dim, generator=g))
+
+    def identity_embedding(self, class_id: Tensor) -> Tensor:  # (..., K) -> (..., K, D)
+        return self.identity[class_id.long().clamp(0, len(OBJECT_VOCABULARY) - 1)]
+
+    def forward(self, pose: Tensor, class_id: Tensor) -> Tensor:
+        """pose: (..., K, 7); class_id: (..., K). Returns (..., K, D)."""
+        angles = pose[..., :3, None] * self.frequencies  # (..., K, 3, F)
+        fourier = torch.cat([angles.sin(), angles.cos()], dim=-1).flatten(-2)  # (..., K, 6F)
+        features = torch.cat([fourier, pose[..., 3:POSE_DIM]], dim=-1)
+        pose_embedding = F.gelu(features @ self.w_pose) @ self.w_out
+        return pose_embedding + self.identity_embedding(class_id)
+
+
+def pool_tokens_in_boxes(tokens: Tensor, grid: tuple[int, int], boxes: Tensor) -> tuple[Tensor, Tensor]:
+    """Average camera tokens whose cell centre lies inside each box.
+
+    tokens: (B, h*w, D) one camera's token grid; boxes: (B, K, 4) [x0, y0, x1, y1] as image fractions.
+    Returns pooled (B, K, D) and visible (B, K) bool (False where the box covers no cell centre).
+    """
+    h, w = grid
+    ys = (torch.arange(h, device=tokens.device) + 0.5) / h
+    xs = (torch.arange(w, device=tokens.device) + 0.5) / w
+    cy, cx = torch.meshgrid(ys, xs, indexing="ij")
+    cx, cy = cx.flatten(), cy.flatten()  # (h*w,)
+    x0, y0, x1, y1 = (boxes[..., i, None] for i in range(4))  # (B, K, 1)
+    inside = ((cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1)).to(tokens.dtype)  # (B, K, h*w)
+    count = inside.sum(-1, keepdim=True)
+    pooled = inside @ tokens / count.clamp(min=1.0)  # (B, K, D)
+    return pooled, count.squeeze(-1) > 0
+
+
+class ObjectDecoder(nn.Module):
+    """Psi: a token-mixing linear map (M future tokens -> 2K slots) followed by a 2-layer MLP per slot."""
+
+    def __init__(self, num_future_tokens: int, num_objects: int, dim: int, out_dim: int):
+        super().__init__()
+        self.num_objects = num_objects
+        self.mix = nn.Linear(num_future_tokens, 2 * num_objects)
+        self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.GELU(approximate="tanh"), nn.Linear(dim, out_dim))
+
+    def forward(self, future_activations: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, M, D) -> per-object embeddings of the current frame (B, K, D_o) and of the future frame (B, K, D_o)."""
+        slots = self.mix(future_activations.transpose(1, 2)).transpose(1, 2)  # (B, 2K, D)
+        decoded = self.mlp(slots)
+        return decoded[:, : self.num_objects], decoded[:, self.num_objects :]
+
+
+class ObjectReadout(nn.Module):
+    """Maps an object embedding to interpretable quantities: world position, class, box centre per camera.
+
+    Trained on target-side embeddings (detached), then applied to Psi's predictions at inference, so a
+    rationale can be checked against the real future.
+    """
+
+    def __init__(self, dim: int, num_cameras: int):
+        super().__init__()
+        self.num_cameras = num_cameras
+        self.net = nn.Sequential(nn.Linear(dim, dim), nn.GELU(approximate="tanh"),
+                                 nn.Linear(dim, 3 + len(OBJECT_VOCABULARY) + 2 * num_cameras))
+
+    def forward(self, embeddings: Tensor) -> dict[str, Tensor]:  # (..., K, D)
+        out = self.net(embeddings)
+        v = len(OBJECT_VOCABULARY)
+        return {
+            "position": out[..., :3],  # (..., K, 3) metres
+            "class_logits": out[..., 3 : 3 + v],  # (..., K, V)
+            "box_center": out[..., 3 + v :].unflatten(-1, (self.num_cameras, 2)),  # (..., K, C, 2) image fractions
+        }
+
+
+def masked_object_cosine(predicted: Tensor, target: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+    """Mean over valid (present, unpadded) slots of 1 - cos; predicted, target: (B, K, D), valid: (B, K)."""
+    cosine = F.cosine_similarity(predicted, target.detach(), dim=-1)  # (B, K)
+    weight = valid.to(cosine.dtype)
+    count = weight.sum().clamp(min=1.0)
+    return ((1.0 - cosine) * weight).sum() / count, (cosine.detach() * weight).sum() / count
+
+
+def readout_loss(readout: ObjectReadout, embeddings: Tensor, pose: Tensor, class_id: Tensor,
+                 box_centers: Tensor, box_visible: Tensor, valid: Tensor) -> Tensor:
+    """Supervise the readout on detached target embeddings of valid objects.
+
+    embeddings: (B, K, D); pose: (B, K, 7); class_id: (B, K); box_centers: (B, K, C, 2); box_visible: (B, K, C).
+    """
+    out = readout(embeddings.detach())
+    weight = valid.to(embeddings.dtype)
+    count = weight.sum().clamp(min=1.0)
+    position = ((out["position"] - pose[..., :3]) ** 2).sum(-1)  # (B, K)
+    classes = F.cross_entropy(out["class_logits"].flatten(0, 1), class_id.long().clamp(min=0).flatten(), reduction="none")
+    visible = box_visible.to(embeddings.dtype) * weight.unsqueeze(-1)  # (B, K, C)
+    centers = (((out["box_center"] - box_centers) ** 2).sum(-1) * visible).sum() / visible.sum().clamp(min=1.0)
+    return ((position + classes.view_as(position)) * weight).sum() / count + centers

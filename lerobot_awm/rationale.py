@@ -1,0 +1,117 @@
+"""Object-centric rationales: the decoded future tokens as "which object moves where", in words and arrows."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .objects import OBJECT_VOCABULARY
+
+ONTO_DISTANCE = 0.05  # m: a predicted destination this close to another object reads as "onto" it
+AXIS_WORDS = (("right", "left"), ("forward", "back"), ("up", "down"))  # +/- world x, y, z
+
+
+def _relation(index: int, now: Tensor, future: Tensor, names: list[str]) -> str:
+    """Where object `index` goes relative to the others: onto / towards one of them, else a direction."""
+    others = [j for j in range(len(names)) if j != index]
+    if others:
+        destination = future[index]
+        distances = torch.stack([(destination - future[j]).norm() for j in others])
+        closest = others[int(distances.argmin())]
+        if float(distances.min()) < ONTO_DISTANCE:
+            return f"onto the {names[closest]}"
+        approach = torch.stack([(now[index] - now[j]).norm() - (destination - now[j]).norm() for j in others])
+        if float(approach.max()) > 0.5 * float((future[index] - now[index]).norm()):
+            return f"towards the {names[others[int(approach.argmax())]]}"
+    displacement = future[index] - now[index]
+    axis = int(displacement.abs().argmax())
+    return AXIS_WORDS[axis][0 if displacement[axis] > 0 else 1]
+
+
+def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras: list[str],
+                      move_threshold: float) -> list[dict]:
+    """Readouts of the decoded current and future object embeddings -> one rationale dict per sample.
+
+    now / future: ObjectReadout outputs with position (B, K, 3), class_logits (B, K, V), box_center (B, K, C, 2).
+    """
+    probabilities = future["class_logits"].softmax(-1)  # (B, K, V)
+    confidence, classes = probabilities.max(-1)  # (B, K)
+    rationales = []
+    for b in range(classes.shape[0]):
+        names = [OBJECT_VOCABULARY[int(c)] for c in classes[b]]
+        p_now, p_future = now["position"][b].float(), future["position"][b].float()  # (K, 3)
+        moved = (p_future - p_now).norm(dim=-1)  # (K,)
+        objects = []
+        for k, name in enumerate(names):
+            objects.append({
+                "slot": k, "name": name, "confidence": round(float(confidence[b, k]), 3),
+                "position_now": [round(float(x), 4) for x in p_now[k]],
+                "position_future": [round(float(x), 4) for x in p_future[k]],
+                "distance_moved": round(float(moved[k]), 4), "moves": bool(moved[k] > move_threshold),
+                "box_center_now": {cam: [round(float(x), 4) for x in now["box_center"][b, k, c]] for c, cam in enumerate(cameras)},
+                "box_center_future": {cam: [round(float(x), 4) for x in future["box_center"][b, k, c]] for c, cam in enumerate(cameras)},
+            })
+        movers = sorted((k for k in range(len(names)) if moved[k] > move_threshold), key=lambda k: -float(moved[k]))
+        if movers:
+            main = movers[0]
+            sentence = f"the {names[main]} moves {_relation(main, p_now, p_future, names)}"
+        else:
+            sentence = "nothing moves"
+        rationales.append({"sentence": sentence, "moving": [names[k] for k in movers], "objects": objects})
+    return rationales
+
+
+class RationaleLog:
+    """Writes the rationales of each episode (one JSON per episode and batch index) under `root`.
+
+    Every file is rewritten whole through a temporary file and a rename, so it is never half-written.
+    """
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        self.episode = 0
+        self.steps: list[list[dict]] = []
+
+    def new_episode(self) -> None:
+        """Start the next episode; a reset before any chunk was predicted (construction, then eval) opens none."""
+        if self.steps:
+            self.episode += 1
+        self.steps = []
+
+    def append(self, rationales: list[dict]) -> None:
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.steps.append(rationales)
+        for index in range(len(rationales)):
+            path = self.root / f"episode_{self.episode:04d}_env{index}.json"
+            record = {"episode": self.episode, "env_index": index,
+                      "chunks": [{"chunk": i, **step[index]} for i, step in enumerate(self.steps) if index < len(step)]}
+            tmp = path.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(record, indent=1))
+            tmp.replace(path)
+
+
+def draw_rationale(frame: np.ndarray, rationale: dict, camera: str) -> np.ndarray:
+    """Draw each moving object's predicted motion as an arrow, and the sentence, on an (H, W, 3) uint8 frame."""
+    from PIL import Image, ImageDraw
+
+    image = Image.fromarray(frame).convert("RGB")
+    draw = ImageDraw.Draw(image)
+    h, w = frame.shape[:2]
+    for obj in rationale["objects"]:
+        if not obj["moves"] or camera not in obj["box_center_now"]:
+            continue
+        (x0, y0), (x1, y1) = obj["box_center_now"][camera], obj["box_center_future"][camera]
+        start, end = (x0 * w, y0 * h), (x1 * w, y1 * h)
+        draw.line([start, end], fill=(255, 40, 40), width=max(1, w // 64))
+        angle = np.arctan2(end[1] - start[1], end[0] - start[0])
+        size = max(3, w // 16)
+        for side in (-0.5, 0.5):
+            draw.line([end, (end[0] - size * np.cos(angle + side), end[1] - size * np.sin(angle + side))], fill=(255, 40, 40), width=max(1, w // 64))
+        draw.text((end[0] + 2, end[1] + 2), obj["name"], fill=(255, 255, 0))
+    draw.text((2, h - 12), rationale["sentence"], fill=(255, 255, 255))
+    return np.asarray(image)

@@ -1,0 +1,153 @@
+"""Object-centric alignment, MGDA weighting inside forward, action-free batches and rationales."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_awm.loss_weighting import combine_losses
+from lerobot_awm.mgda import min_norm_weights
+from lerobot_awm.rationale import decode_rationales, draw_rationale
+from policy_helpers import IMAGE, OBJECT_KEYS, add_objects, inference_batch, tiny_config, tiny_object_policy, training_batch
+
+
+def object_batch(policy, seed=0):
+    return add_objects(training_batch(policy.config, seed=seed), seed=seed)
+
+
+def seeded_forward(policy, batch, seed=0):
+    torch.manual_seed(seed)
+    return policy.forward(batch)
+
+
+def test_object_alignment_turns_on_with_annotations_and_off_without():
+    assert tiny_object_policy().config.object_alignment is True
+    from lerobot_awm import AWMVLAPolicy
+
+    assert AWMVLAPolicy(tiny_config()).config.object_alignment is False
+    with pytest.raises(ValueError, match="object_alignment=True needs per-object annotations"):
+        AWMVLAPolicy(tiny_config(object_alignment=True))
+
+
+@pytest.mark.parametrize("source", ["state", "pixels"])
+def test_object_losses_train_decoder_and_readout_without_touching_targets(source):
+    policy = tiny_object_policy(object_target_source=source, loss_weighting="fixed")
+    loss, info = policy.forward(object_batch(policy))
+    assert torch.isfinite(loss)
+    assert {"loss_obj", "obj_cosine", "loss_readout", "weight_obj"} <= set(info)
+    loss.backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.object_decoder.parameters())
+    assert all(p.grad is not None for p in policy.object_readout.parameters())
+    assert list(policy.object_embedding.parameters()) == []  # fixed map: buffers only
+    assert all(p.grad is None for p in policy.target_encoder.parameters())
+
+
+def test_absent_or_padded_objects_contribute_nothing():
+    policy = tiny_object_policy(global_alignment=False, loss_weighting="fixed")
+    batch = object_batch(policy)
+    batch["observation.objects.present"][0, :, 1] = 0.0  # puck absent in sample 0
+    batch[f"{IMAGE}_is_pad"][1, 1] = True  # sample 1's future frame is padding
+    _, info = seeded_forward(policy, batch)
+    moved = {k: v.clone() if torch.is_tensor(v) else v for k, v in batch.items()}
+    moved["observation.objects.pose"][0, :, 1, :3] += 0.37
+    moved["observation.objects.pose"][1, 1, :, :3] += 0.37
+    _, info_moved = seeded_forward(policy, moved)
+    assert info_moved["loss_obj"] == pytest.approx(info["loss_obj"], abs=1e-6)
+    moved["observation.objects.pose"][2, 1, 2, :3] += 0.37  # a present, unpadded object does count
+    _, info_counted = seeded_forward(policy, moved)
+    assert info_counted["loss_obj"] != pytest.approx(info["loss_obj"], abs=1e-6)
+
+
+def test_inference_is_identical_without_object_annotations():
+    policy = tiny_object_policy()
+    batch = inference_batch(policy.config)
+    with_objects = add_objects({**batch, "observation.state": batch["observation.state"][:, None].expand(-1, 2, -1)})
+    with_objects = {**batch, **{k: with_objects[k][:, 0] for k in OBJECT_KEYS}}
+    noise = torch.randn(2, policy.config.chunk_size, 2)
+    torch.testing.assert_close(policy.predict_action_chunk(batch, noise=noise),
+                               policy.predict_action_chunk(with_objects, noise=noise), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("mode", ["mgda", "mgda_ub"])
+def test_mgda_weights_are_computed_in_forward_and_logged(mode):
+    policy = tiny_object_policy(loss_weighting=mode)
+    loss, info = policy.forward(object_batch(policy))
+    weights = [info["weight_fm"], info["weight_align"], info["weight_obj"]]
+    assert all(np.isfinite(weights)) and all(w >= 0 for w in weights)
+    assert sum(weights) == pytest.approx(3.0, rel=1e-5)
+    expected = sum(w * info[f"loss_{n}"] for w, n in zip(weights, ["fm", "align", "obj"])) + info["loss_readout"]
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    loss.backward()  # the graph survives the per-loss autograd.grad calls
+    with torch.no_grad():
+        _, info_eval = policy.forward(object_batch(policy))
+    assert info_eval["weight_align"] == pytest.approx(policy.config.global_alignment_weight)
+
+
+def test_exact_mode_weights_give_a_common_descent_direction():
+    torch.manual_seed(0)
+    w = torch.nn.Parameter(torch.randn(5))
+    losses = {"fm": (w[:3] ** 2).sum(), "align": ((w - 1) ** 2).sum(), "obj": (w[2:] + 2).abs().sum()}
+    _, weights = combine_losses(losses, "mgda", {}, shared_parameters=[w])
+    grads = [torch.autograd.grad(v, w, retain_graph=True)[0] for v in losses.values()]
+    lam = torch.tensor([weights[n] for n in losses]) / 3
+    torch.testing.assert_close(lam, min_norm_weights(grads).float(), atol=1e-5, rtol=1e-5)
+    d = sum(l * g for l, g in zip(lam, grads))
+    for g in grads:
+        assert float(g @ d) >= float(d @ d) - 1e-5
+
+
+def test_action_free_batch_trains_only_the_alignment_losses():
+    policy = tiny_object_policy(loss_weighting="mgda_ub")
+    batch = object_batch(policy)
+    del batch["action"], batch["action_is_pad"]
+    loss, info = policy.forward(batch)
+    assert "loss_fm" not in info and {"loss_align", "loss_obj"} <= set(info)
+    loss.backward()
+    assert policy.action_head.future_tokens.grad is not None
+    assert policy.action_head.action_out.weight.grad is None  # the velocity output is never used
+
+
+def test_rationale_after_select_action_and_written_per_episode(tmp_path):
+    policy = tiny_object_policy(rationale_dir=str(tmp_path / "rationales"))
+    batch = inference_batch(policy.config)
+    policy.reset()
+    policy.select_action(batch)
+    policy.select_action(batch)  # from the queue: no new rationale
+    policy.select_action(batch)  # new chunk
+    assert len(policy.last_rationale) == 2
+    first = policy.last_rationale[0]
+    assert isinstance(first["sentence"], str) and len(first["objects"]) == 3
+    assert {"name", "confidence", "position_now", "position_future", "moves"} <= set(first["objects"][0])
+    policy.reset()
+    policy.select_action(batch)
+    files = sorted(p.name for p in (tmp_path / "rationales").iterdir())
+    assert files == ["episode_0000_env0.json", "episode_0000_env1.json", "episode_0001_env0.json", "episode_0001_env1.json"]
+    assert len(json.loads((tmp_path / "rationales" / "episode_0000_env0.json").read_text())["chunks"]) == 2
+
+
+def test_rationales_off_leaves_no_rationale():
+    policy = tiny_object_policy(rationales=False)
+    policy.select_action(inference_batch(policy.config))
+    assert policy.last_rationale is None
+
+
+def readouts(positions, classes, centers):
+    logits = torch.full((1, len(classes), 14), -10.0)
+    for k, c in enumerate(classes):
+        logits[0, k, c] = 10.0
+    return {"position": torch.tensor([positions]), "class_logits": logits, "box_center": torch.tensor([centers])}
+
+
+def test_decoded_rationale_says_which_object_moves_where():
+    now = readouts([[0.0, 0.0, 0.1], [0.1, 0.0, 0.0], [0.3, 0.2, 0.0]], [0, 1, 2], [[[0.2, 0.2]], [[0.4, 0.4]], [[0.7, 0.6]]])
+    future = readouts([[0.1, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0]], [0, 1, 2], [[[0.4, 0.4]], [[0.7, 0.6]], [[0.7, 0.6]]])
+    (rationale,) = decode_rationales(now, future, ["image"], move_threshold=0.02)
+    assert rationale["sentence"] == "the puck moves onto the goal"
+    assert rationale["moving"] == ["puck", "gripper"]
+    assert not rationale["objects"][2]["moves"]
+    frame = np.zeros((64, 64, 3), dtype=np.uint8)
+    drawn = draw_rationale(frame, rationale, "image")
+    assert drawn.shape == frame.shape and drawn.any()
+    still = decode_rationales(now, now, ["image"], move_threshold=0.02)[0]
+    assert still["sentence"] == "nothing moves" and not draw_rationale(frame, still, "image")[:50].any()
