@@ -1,14 +1,17 @@
 """What the world-model parts cost: parameters, inference latency and training-step time, as ratios.
 
-Every ratio compares two policies measured in this one run, on this machine, with the same torch thread
-count, interleaving the two so that background load hits both alike. Usage:
+Every ratio compares policies measured in this one run, on this machine, with the same torch thread count,
+interleaving the variants so that background load hits all of them alike. Usage:
 
-    .venv/bin/python benchmarks/bench_policy_overhead.py [--threads 2] [--batch 32] [--image 96] [--repeats 20]
+    .venv/bin/python benchmarks/bench_policy_overhead.py [--threads 2] [--batch 32] [--image 96] [--repeats 15]
 
-Compared variants (same width and depth, defaults of `awm_vla`):
-  full        global alignment on (future tokens + projector + EMA target, reads the future frame)
-  no_align    the same architecture with alignment off: future tokens kept but unsupervised (GR00T N1.5 style)
-  no_tokens   no future tokens at all (global_alignment=false, num_future_tokens=0)
+Variants (the `awm_vla` defaults otherwise: width 128, 8 DiT blocks, M=32, 4 objects with boxes):
+  full_ub      global + object alignment, MGDA-UB weights (the default)
+  full_fixed   global + object alignment, fixed weights 0.2
+  full_exact   global + object alignment, exact MGDA over the shared parameters
+  global       global alignment only, fixed weight 0.2 (FLARE)
+  policy_only  no alignment: the same DiT with its future tokens unsupervised (GR00T N1.5 style)
+  no_tokens    no alignment and no future tokens (num_future_tokens=0)
 """
 
 from __future__ import annotations
@@ -22,36 +25,63 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_awm import AWMVLAConfig, AWMVLAPolicy
 
+NUM_OBJECTS = 4
+BOX = "observation.objects.box.image"
+VARIANTS = {
+    "full_ub": dict(loss_weighting="mgda_ub"),
+    "full_fixed": dict(loss_weighting="fixed"),
+    "full_exact": dict(loss_weighting="mgda"),
+    "global": dict(object_alignment=False, loss_weighting="fixed"),
+    "policy_only": dict(global_alignment=False, object_alignment=False),
+    "no_tokens": dict(global_alignment=False, object_alignment=False, num_future_tokens=0),
+}
+
 
 def build(image: int, **overrides) -> AWMVLAPolicy:
     inputs = {
         "observation.image": PolicyFeature(FeatureType.VISUAL, (3, image, image)),
         "observation.state": PolicyFeature(FeatureType.STATE, (4,)),
+        "observation.objects.present": PolicyFeature(FeatureType.STATE, (NUM_OBJECTS,)),
+        "observation.objects.class_id": PolicyFeature(FeatureType.STATE, (NUM_OBJECTS,)),
+        "observation.objects.pose": PolicyFeature(FeatureType.STATE, (NUM_OBJECTS, 7)),
+        BOX: PolicyFeature(FeatureType.STATE, (NUM_OBJECTS, 4)),
     }
     outputs = {"action": PolicyFeature(FeatureType.ACTION, (4,))}
     torch.manual_seed(0)
     return AWMVLAPolicy(AWMVLAConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides))
 
 
-def trainable(policy: AWMVLAPolicy) -> int:
-    return sum(p.numel() for p in policy.parameters() if p.requires_grad)
+def trainable(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
 
-def stored(policy: AWMVLAPolicy) -> int:
-    return sum(t.numel() for t in policy.state_dict().values())
+def world_model_parts(policy: AWMVLAPolicy) -> int:
+    parts = [getattr(policy, name) for name in ("future_projector", "object_decoder", "object_readout") if hasattr(policy, name)]
+    return sum(trainable(part) for part in parts)
 
 
 def batch_for(policy: AWMVLAPolicy, batch_size: int, image: int, training: bool) -> dict:
-    frames = 2 if training and policy.config.global_alignment else 1
-    shape = (batch_size, frames) if frames == 2 else (batch_size,)
+    future = training and policy.config.uses_future_frames
+    lead = (batch_size, 2) if future else (batch_size,)
     batch = {
-        "observation.image": torch.rand(*shape, 3, image, image),
-        "observation.state": torch.randn(*shape, 4),
+        "observation.image": torch.rand(*lead, 3, image, image),
+        "observation.state": torch.randn(*lead, 4),
         "task": [f"push the puck to goal {i % 4}" for i in range(batch_size)],
     }
     if training:
         batch["action"] = torch.randn(batch_size, policy.config.chunk_size, 4)
         batch["action_is_pad"] = torch.zeros(batch_size, policy.config.chunk_size, dtype=torch.bool)
+    if future:
+        pose = torch.zeros(*lead, NUM_OBJECTS, 7)
+        pose[..., :3] = torch.rand(*lead, NUM_OBJECTS, 3) * 0.5
+        pose[..., 3] = 1.0
+        corner = torch.rand(*lead, NUM_OBJECTS, 2) * 0.6
+        batch.update({
+            "observation.objects.present": torch.ones(*lead, NUM_OBJECTS),
+            "observation.objects.class_id": torch.arange(NUM_OBJECTS).float().expand(*lead, NUM_OBJECTS),
+            "observation.objects.pose": pose,
+            BOX: torch.cat([corner, corner + 0.3], dim=-1),
+        })
     return batch
 
 
@@ -69,9 +99,13 @@ def train_step_fn(policy: AWMVLAPolicy, batch: dict):
     return step
 
 
-def infer_fn(policy: AWMVLAPolicy, batch: dict):
+def infer_fn(policy: AWMVLAPolicy, batch: dict, rationales: bool):
+    def run():
+        policy.config.rationales = rationales
+        policy.predict_action_chunk(batch)
+
     policy.eval()
-    return lambda: policy.predict_action_chunk(batch)
+    return run
 
 
 def interleaved_medians(fns: dict, repeats: int, warmup: int = 3) -> dict[str, float]:
@@ -92,40 +126,50 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--image", type=int, default=96)
-    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=15)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    policies = {name: build(args.image, **overrides) for name, overrides in VARIANTS.items()}
+    print(f"torch {torch.__version__}, {args.threads} threads, batch {args.batch}, {args.image} px, "
+          f"medians of interleaved repeats")
 
-    policies = {"full": build(args.image), "no_align": build(args.image, global_alignment=False),
-                "no_tokens": build(args.image, global_alignment=False, num_future_tokens=0)}
-    full, no_align, no_tokens = policies["full"], policies["no_align"], policies["no_tokens"]
-    print(f"torch {torch.__version__}, {args.threads} threads, batch {args.batch}, {args.image} px, median of {args.repeats}")
-
-    print("\n# Parameters")
+    print("\n# Trainable parameters")
     for name, policy in policies.items():
-        print(f"{name:10s} trainable {trainable(policy):>10,d}   stored (incl. EMA target) {stored(policy):>10,d}")
-    projector = sum(p.numel() for p in full.future_projector.parameters())
-    tokens = full.action_head.future_tokens.numel()
-    print(f"world-model trainable parts: future tokens {tokens:,d} + projector {projector:,d}")
-    print(f"overhead vs no_align (projector)        : {trainable(full) / trainable(no_align) - 1:+.2%}  (goal < 2%)")
-    print(f"overhead vs no_tokens (tokens+projector): {trainable(full) / trainable(no_tokens) - 1:+.2%}  (goal < 2%)")
-    print(f"EMA target copy (stored, not trained, unused at inference): {stored(full) - trainable(full):,d}")
+        print(f"{name:12s} {trainable(policy):>10,d}   world-model heads {world_model_parts(policy):>8,d}")
+    full, policy_only, no_tokens = policies["full_ub"], policies["policy_only"], policies["no_tokens"]
+    print(f"all world-model parts (projector + Psi + readout) vs policy_only: "
+          f"{trainable(full) / trainable(policy_only) - 1:+.2%}  (goal < 2%)")
+    print(f"the same plus the {full.action_head.future_tokens.numel():,d} future-token values, vs no_tokens: "
+          f"{trainable(full) / trainable(no_tokens) - 1:+.2%}")
+    print(f"global alignment parts only (FLARE) vs policy_only: "
+          f"{trainable(policies['global']) / trainable(policy_only) - 1:+.2%}")
+    ema = sum(p.numel() for p in full.target_encoder.parameters())
+    print(f"not trained, not used at inference: EMA target copy {ema:,d} values (stored in checkpoints for resume)")
 
     print("\n# predict_action_chunk latency, batch 1")
-    latency = interleaved_medians({n: infer_fn(p, batch_for(p, 1, args.image, False)) for n, p in policies.items()}, args.repeats * 3)
+    latency = interleaved_medians({
+        "full, rationales on": infer_fn(full, batch_for(full, 1, args.image, False), True),
+        "full, rationales off": infer_fn(full, batch_for(full, 1, args.image, False), False),
+        "policy_only": infer_fn(policy_only, batch_for(policy_only, 1, args.image, False), False),
+        "no_tokens": infer_fn(no_tokens, batch_for(no_tokens, 1, args.image, False), False),
+    }, args.repeats * 4)
+    full.config.rationales = True
     for name, value in latency.items():
-        print(f"{name:10s} {value * 1e3:8.2f} ms")
-    print(f"full / no_align  : {latency['full'] / latency['no_align']:.3f}x  (goal <= 1.02x)")
-    print(f"full / no_tokens : {latency['full'] / latency['no_tokens']:.3f}x")
+        print(f"{name:22s} {value * 1e3:8.2f} ms")
+    print(f"rationales on / off          : {latency['full, rationales on'] / latency['full, rationales off']:.3f}x  (goal <= 1.02x)")
+    print(f"full (rationales on) / policy_only: {latency['full, rationales on'] / latency['policy_only']:.3f}x  (goal <= 1.02x)")
+    print(f"policy_only / no_tokens      : {latency['policy_only'] / latency['no_tokens']:.3f}x  (cost of carrying M future tokens)")
 
-    print(f"\n# training step (forward + backward + AdamW + update), batch {args.batch}")
+    print(f"\n# Training step (forward + backward + AdamW + EMA update), batch {args.batch}")
     steps = interleaved_medians(
-        {n: train_step_fn(p, batch_for(p, args.batch, args.image, True)) for n, p in policies.items()}, args.repeats
+        {name: train_step_fn(p, batch_for(p, args.batch, args.image, True)) for name, p in policies.items()}, args.repeats
     )
     for name, value in steps.items():
-        print(f"{name:10s} {value * 1e3:8.1f} ms")
-    print(f"full / no_align  : {steps['full'] / steps['no_align']:.3f}x  (goal <= 1.10x)")
-    print(f"full / no_tokens : {steps['full'] / steps['no_tokens']:.3f}x")
+        print(f"{name:12s} {value * 1e3:8.1f} ms")
+    print(f"full_ub / full_fixed  : {steps['full_ub'] / steps['full_fixed']:.3f}x  (goal <= 1.10x)")
+    print(f"full_exact / full_fixed: {steps['full_exact'] / steps['full_fixed']:.3f}x  (reported)")
+    print(f"global / policy_only  : {steps['global'] / steps['policy_only']:.3f}x  (goal <= 1.10x)")
+    print(f"full_ub / policy_only : {steps['full_ub'] / steps['policy_only']:.3f}x")
 
 
 if __name__ == "__main__":

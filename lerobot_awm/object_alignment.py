@@ -66,13 +66,16 @@ def pool_tokens_in_boxes(tokens: Tensor, grid: tuple[int, int], boxes: Tensor) -
 
 
 class ObjectDecoder(nn.Module):
-    """Psi: a token-mixing linear map (M future tokens -> 2K slots) followed by a 2-layer MLP per slot."""
+    """Psi: a token-mixing linear map (M future tokens -> 2K slots) followed by a 2-layer MLP per slot.
+
+    The MLP's hidden layer is half as wide as the model, keeping all world-model heads under 2% of the policy.
+    """
 
     def __init__(self, num_future_tokens: int, num_objects: int, dim: int, out_dim: int):
         super().__init__()
         self.num_objects = num_objects
         self.mix = nn.Linear(num_future_tokens, 2 * num_objects)
-        self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.GELU(approximate="tanh"), nn.Linear(dim, out_dim))
+        self.mlp = nn.Sequential(nn.Linear(dim, dim // 2), nn.GELU(approximate="tanh"), nn.Linear(dim // 2, out_dim))
 
     def forward(self, future_activations: Tensor) -> tuple[Tensor, Tensor]:
         """(B, M, D) -> per-object embeddings of the current frame (B, K, D_o) and of the future frame (B, K, D_o)."""
@@ -82,17 +85,17 @@ class ObjectDecoder(nn.Module):
 
 
 class ObjectReadout(nn.Module):
-    """Maps an object embedding to interpretable quantities: world position, class, box centre per camera.
+    """A linear probe from an object embedding to interpretable quantities: world position, class, box centre
+    per camera.
 
     Trained on target-side embeddings (detached), then applied to Psi's predictions at inference, so a
-    rationale can be checked against the real future.
+    rationale can be checked against the real future. Linear, so what it reads is in the embedding itself.
     """
 
     def __init__(self, dim: int, num_cameras: int):
         super().__init__()
         self.num_cameras = num_cameras
-        self.net = nn.Sequential(nn.Linear(dim, dim), nn.GELU(approximate="tanh"),
-                                 nn.Linear(dim, 3 + len(OBJECT_VOCABULARY) + 2 * num_cameras))
+        self.net = nn.Linear(dim, 3 + len(OBJECT_VOCABULARY) + 2 * num_cameras)
 
     def forward(self, embeddings: Tensor) -> dict[str, Tensor]:  # (..., K, D)
         out = self.net(embeddings)
