@@ -66,7 +66,8 @@ class AWMVLAConfig(PreTrainedConfig):
             each object's box, plus identity) for the object target embeddings.
         loss_weighting (str): "fixed" (the weights below), "mgda" (exact min-norm weights from per-loss
             gradients of the shared parameters) or "mgda_ub" (gradients of the shared representation: cheap).
-        mgda_normalization (str): Gradient normalisation before the min-norm solve: "none", "l2", "loss", "loss+".
+        mgda_normalization (str): Gradient normalisation before the min-norm solve: "none" (the only one with
+            the first-order no-increase guarantee, see loss_weighting.py), "l2" (directions only), "loss", "loss+".
         global_alignment_weight (float): Weight of the global alignment loss under loss_weighting="fixed".
         object_alignment_weight (float): Weight of the object alignment loss under loss_weighting="fixed".
         rationales (bool): Decode the future tokens into object-centric rationales at inference (last_rationale).
@@ -132,7 +133,7 @@ class AWMVLAConfig(PreTrainedConfig):
     object_alignment: bool | None = None  # Object-centric alignment; None = on iff the dataset has observation.objects.*
     object_target_source: str = "state"  # Object target embeddings from "state" (pose + identity) or "pixels" (EMA tokens in boxes)
     loss_weighting: str = "mgda_ub"  # "fixed", "mgda" (exact, shared parameters) or "mgda_ub" (shared representation)
-    mgda_normalization: str = "none"  # Gradient normalisation for MGDA: "none", "l2", "loss", "loss+"
+    mgda_normalization: str = "l2"  # Gradient normalisation for MGDA: "none" (exact guarantee), "l2", "loss", "loss+"
     global_alignment_weight: float = 0.2  # Weight of the global alignment loss when loss_weighting="fixed"
     object_alignment_weight: float = 0.2  # Weight of the object alignment loss when loss_weighting="fixed"
     rationales: bool = True  # Decode future tokens into object-centric rationales at inference

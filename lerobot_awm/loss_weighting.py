@@ -2,10 +2,16 @@
 
 lerobot-train calls backward on whatever `forward` returns, so the MGDA weights are computed here with
 `torch.autograd.grad(..., retain_graph=True)` and the returned loss is sum_i (detached w_i) * L_i.
-Weights are n * lambda_i / n_i renormalised (lambda from the exact min-norm solver over g_i / n_i, n_i the
-optional gradient normaliser, n losses), so they average 1 like the unweighted sum. Guarantee (exact mode, normalize="none", plain gradient step): the step along -d,
-d = sum_i lambda_i g_i over the shared parameters, increases no loss to first order. MGDA-UB (gradients
-with respect to the shared representation), Adam's per-parameter scaling and gradient clipping void it.
+The weights are n * lambda (lambda from the exact min-norm solver over the gradients g_i / n_i, n_i the
+optional normaliser, n losses), so they average 1 like an unweighted sum; this is Sener & Koltun's convention.
+
+The guarantee holds as stated only for loss_weighting="mgda" with mgda_normalization="none" and a plain
+gradient step: the step along -d, d = sum_i lambda_i g_i over the shared parameters, increases no loss to
+first order (<g_i, d> >= |d|^2). It does not hold for "mgda_ub" (gradients of the shared representation),
+for a normalisation (the step is then along sum_i lambda_i g_i, not the normalised min-norm direction), nor
+under Adam's per-parameter scaling or gradient clipping. Without normalisation the min-norm point leans
+towards the smallest gradient: on a CPU-sized model the flow-matching gradient is the largest by far and
+got weight ~0.03 in a Meta-World run, hence the default "l2" normalisation, which weighs directions only.
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from .mgda import gradient_normalizers, min_norm_weights
+from .mgda import min_norm_weights
 
 LOSS_WEIGHTINGS = ("fixed", "mgda", "mgda_ub")
 
@@ -40,10 +46,7 @@ def combine_losses(losses: dict[str, Tensor], mode: str, fixed_weights: dict[str
         for name in names:
             parts = torch.autograd.grad(losses[name], wrt, retain_graph=True, allow_unused=True)
             grads.append(torch.cat([(g if g is not None else torch.zeros_like(w)).flatten() for g, w in zip(parts, wrt, strict=True)]))
-        values = [losses[n].detach() for n in names]
-        lam = min_norm_weights(grads, normalize=normalize, losses=values)  # minimises |sum lam_i g_i / n_i|
-        scaled = lam.double().cpu() / gradient_normalizers(grads, normalize=normalize, losses=values)
-        scaled = scaled / scaled.sum().clamp(min=1e-12)  # a positive multiple of the normalised min-norm step
-        weights = {name: len(names) * float(scaled[i]) for i, name in enumerate(names)}
+        lam = min_norm_weights(grads, normalize=normalize, losses=[losses[n].detach() for n in names])
+        weights = {name: len(names) * float(lam[i]) for i, name in enumerate(names)}
     total = sum(weights[name] * losses[name] for name in names)
     return total, weights

@@ -85,20 +85,21 @@ class ObjectDecoder(nn.Module):
 
 
 class ObjectReadout(nn.Module):
-    """A linear probe from an object embedding to interpretable quantities: world position, class, box centre
-    per camera.
+    """Maps an object embedding to interpretable quantities: world position, class, box centre per camera.
 
     Trained on target-side embeddings (detached), then applied to Psi's predictions at inference, so a
-    rationale can be checked against the real future. Linear, so what it reads is in the embedding itself.
+    rationale can be checked against the real future. Its input is L2-normalised because the alignment
+    is a cosine: Psi matches the target's direction, not its norm.
     """
 
     def __init__(self, dim: int, num_cameras: int):
         super().__init__()
         self.num_cameras = num_cameras
-        self.net = nn.Linear(dim, 3 + len(OBJECT_VOCABULARY) + 2 * num_cameras)
+        self.net = nn.Sequential(nn.Linear(dim, dim // 2), nn.GELU(approximate="tanh"),
+                                 nn.Linear(dim // 2, 3 + len(OBJECT_VOCABULARY) + 2 * num_cameras))
 
     def forward(self, embeddings: Tensor) -> dict[str, Tensor]:  # (..., K, D)
-        out = self.net(embeddings)
+        out = self.net(F.normalize(embeddings, dim=-1))
         v = len(OBJECT_VOCABULARY)
         return {
             "position": out[..., :3],  # (..., K, 3) metres

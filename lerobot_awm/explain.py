@@ -1,0 +1,170 @@
+"""Check a trained policy's rationales against the real future, and draw them on rollout frames.
+
+    python -m lerobot_awm.explain --policy-path outputs/train/checkpoints/last/pretrained_model \
+        --suite metaworld:button-press-topdown --episodes 5 --out outputs/explain
+
+Runs closed-loop episodes on evaluation seeds with held-out phrasings (never seen in training). At every new
+action chunk it records the rationale and the true object poses, and H = future_offset steps later the poses
+the objects really reached. Automatic metrics, in place of the paper's human raters:
+  - moving-object accuracy: per present object, "moves" in the rationale vs moved more than the threshold;
+  - direction cosine: predicted vs real displacement, over objects that really moved;
+  - destination error: distance between the predicted and the real position H steps ahead;
+  - faithfulness (Meta-World, whose action[:3] moves the gripper): the future tokens are perturbed with
+    Gaussian noise; the cosine between the change of the rationale's gripper displacement and the change
+    of the chunk's summed gripper motion says whether the actions move the way the rationale says.
+It writes `metrics.json`, the rationales per episode, and `rationale_<episode>.png`: rollout frames with the
+predicted motion of each moving object drawn as an arrow and the sentence under it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lerobot.envs.utils import preprocess_observation
+from lerobot.policies.factory import make_pre_post_processors
+
+from .configuration_awm_vla import camera_name
+from .envs.suites import parse_suite_spec
+from .modeling_awm_vla import AWMVLAPolicy
+from .rationale import draw_rationale
+
+
+def _policy_batch(obs: dict, instruction: str, preprocessor) -> dict:
+    batch = preprocess_observation({k: v for k, v in obs.items() if k in ("pixels", "agent_pos")})
+    batch["task"] = [instruction]
+    return preprocessor(batch)
+
+
+def _perturbation_faithfulness(policy: AWMVLAPolicy, batch: dict, scale: float, draws: int, generator: torch.Generator) -> list[float]:
+    """Cosines between the change of the predicted gripper displacement and of the summed gripper actions."""
+    head = policy.action_head
+    original = head.future_tokens.data.clone()
+    noise = torch.randn(1, policy.config.chunk_size, policy.config.action_feature.shape[0], generator=generator)
+    base_actions = policy.predict_action_chunk(batch, noise=noise)[0, : policy.config.n_action_steps, :3].sum(0)
+    base = policy.last_rationale[0]["objects"][0]
+    base_motion = np.subtract(base["position_future"], base["position_now"])
+    cosines = []
+    try:
+        for _ in range(draws):
+            head.future_tokens.data = original + scale * torch.randn(original.shape, generator=generator)
+            actions = policy.predict_action_chunk(batch, noise=noise)[0, : policy.config.n_action_steps, :3].sum(0)
+            gripper = policy.last_rationale[0]["objects"][0]
+            d_rationale = np.subtract(gripper["position_future"], gripper["position_now"]) - base_motion
+            d_action = (actions - base_actions).numpy()
+            denominator = np.linalg.norm(d_rationale) * np.linalg.norm(d_action)
+            if denominator > 1e-9:
+                cosines.append(float(d_rationale @ d_action / denominator))
+    finally:
+        head.future_tokens.data = original
+    return cosines
+
+
+def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode_length: int | None,
+            perturbation: float, draws: int, seed: int) -> dict:
+    policy = AWMVLAPolicy.from_pretrained(policy_path)
+    if not policy.explains:
+        raise ValueError(f"{policy_path}: this checkpoint has no object alignment, so it gives no rationales.")
+    policy.config.device = "cpu"
+    preprocessor, postprocessor = make_pre_post_processors(policy.config, pretrained_path=policy_path)
+    suite, tasks = parse_suite_spec(suite_spec)
+    horizon = policy.config.future_offset
+    threshold = policy.config.rationale_move_threshold
+    cameras = [camera_name(k) for k in policy.box_cameras]
+    generator = torch.Generator().manual_seed(seed)
+    out.mkdir(parents=True, exist_ok=True)
+
+    moved_correct, moved_total, direction_cosines, destination_errors, faithfulness = 0, 0, [], [], []
+    successes = []
+    for episode in range(episodes):
+        task = tasks[episode % len(tasks)]
+        kwargs = {"seed_split": "eval", "instruction_split": "heldout"}
+        if episode_length:
+            kwargs["episode_length"] = episode_length
+        env = suite.make_env(task, **kwargs)
+        obs, _ = env.reset(seed=seed + episode)
+        policy.reset()
+        records, frames, poses, success, step = [], [], [], False, 0
+        done = False
+        while not done:
+            batch = _policy_batch(obs, env.task_description, preprocessor)
+            new_chunk = len(policy._action_queue) == 0
+            with torch.inference_mode():
+                action = policy.select_action(batch)
+            if new_chunk:
+                rationale = policy.last_rationale[0]
+                records.append({"step": step, "rationale": rationale})
+                if cameras:
+                    frames.append(draw_rationale(obs["pixels"][cameras[0]], rationale, cameras[0]))
+                if draws:
+                    faithfulness += _perturbation_faithfulness(policy, batch, perturbation, draws, generator)
+                    policy.last_rationale = [rationale]
+            poses.append((obs["objects.pose"][:, :3].copy(), obs["objects.present"].copy()))
+            action = postprocessor(action)[0].numpy()
+            obs, _, terminated, truncated, info = env.step(action)
+            success |= bool(info.get("is_success", False))
+            done = terminated or truncated
+            step += 1
+        poses.append((obs["objects.pose"][:, :3].copy(), obs["objects.present"].copy()))
+        env.close()
+        successes.append(success)
+
+        for record in records:
+            start, end = record["step"], min(record["step"] + horizon, len(poses) - 1)
+            now, present = poses[start]
+            future = poses[end][0]
+            for k, obj in enumerate(record["rationale"]["objects"]):
+                if present[k] < 0.5:
+                    continue
+                real = future[k] - now[k]
+                really_moves = float(np.linalg.norm(real)) > threshold
+                moved_correct += int(obj["moves"] == really_moves)
+                moved_total += 1
+                destination_errors.append(float(np.linalg.norm(np.asarray(obj["position_future"]) - future[k])))
+                if really_moves:
+                    predicted = np.subtract(obj["position_future"], obj["position_now"])
+                    norm = np.linalg.norm(predicted) * np.linalg.norm(real)
+                    direction_cosines.append(float(predicted @ real / norm) if norm > 1e-9 else 0.0)
+            record["real_displacement"] = (future - now).round(4).tolist()
+        (out / f"rationales_{episode:03d}.json").write_text(json.dumps({"task": task, "success": success, "chunks": records}, indent=1))
+        if frames:
+            from PIL import Image
+
+            strip = np.concatenate(frames[:8], axis=1)
+            Image.fromarray(strip).save(out / f"rationale_{episode:03d}.png")
+
+    metrics = {
+        "policy": str(policy_path), "suite": suite_spec, "episodes": episodes, "success_rate": float(np.mean(successes)),
+        "moving_object_accuracy": moved_correct / max(moved_total, 1), "objects_scored": moved_total,
+        "direction_cosine": float(np.mean(direction_cosines)) if direction_cosines else None,
+        "moving_objects_scored": len(direction_cosines),
+        "destination_error_m": float(np.mean(destination_errors)) if destination_errors else None,
+        "faithfulness_cosine": float(np.mean(faithfulness)) if faithfulness else None,
+        "faithfulness_draws": len(faithfulness), "horizon": horizon, "move_threshold_m": threshold,
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    return metrics
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--policy-path", required=True, help="checkpoint directory (pretrained_model)")
+    parser.add_argument("--suite", required=True, help="suite spec, e.g. metaworld:button-press-topdown")
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--episode-length", type=int, default=None)
+    parser.add_argument("--perturbation", type=float, default=0.5, help="std of the noise added to the future tokens")
+    parser.add_argument("--draws", type=int, default=4, help="perturbations per chunk for faithfulness (0: skip)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("outputs/explain"))
+    args = parser.parse_args()
+    metrics = explain(args.policy_path, args.suite, args.episodes, args.out, args.episode_length,
+                      args.perturbation, args.draws, args.seed)
+    print(json.dumps(metrics, indent=1))
+
+
+if __name__ == "__main__":
+    main()
