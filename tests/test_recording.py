@@ -1,0 +1,156 @@
+"""Expert recording: a loadable LeRobotDataset with the env's keys and train phrasings only; atomic."""
+
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np
+import pytest
+
+pytest.importorskip("metaworld")
+
+from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
+from lerobot.envs.utils import env_to_policy_features  # noqa: E402
+from lerobot.utils.constants import ACTION  # noqa: E402
+
+from lerobot_awm.envs import recording  # noqa: E402
+from lerobot_awm.envs.metaworld_config import AwmMetaWorldEnv  # noqa: E402
+from lerobot_awm.envs.metaworld_suite import SUITE  # noqa: E402
+from lerobot_awm.envs.metaworld_tasks import TASKS  # noqa: E402
+from lerobot_awm.envs.suites import parse_suite_spec  # noqa: E402
+
+TASKS_RECORDED = ["reach", "button-press-topdown"]
+DATASET_DEFAULT_KEYS = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rec") / "mw"
+    summary = recording.main(
+        [
+            "--suite", f"metaworld:{','.join(TASKS_RECORDED)}",
+            "--episodes-per-task", "2",
+            "--root", str(root),
+            "--repo-id", "local/mw_test",
+            "--action-noise", "0.05",
+            "--seed", "3",
+            "--render-size", "40",
+            "--cameras", "front,top",
+        ]
+    )  # fmt: skip
+    return root, summary
+
+
+def test_recorded_dataset_loads_with_expected_keys_shapes_and_tasks(recorded):
+    root, summary = recorded
+    ds = LeRobotDataset("local/mw_test", root=root)
+    assert ds.num_episodes == 4 and ds.fps == SUITE.fps
+    assert {t: c.kept for t, c in summary.counts.items()} == dict.fromkeys(TASKS_RECORDED, 2)
+    assert all(c.attempted >= c.kept for c in summary.counts.values())
+    assert ds.num_frames == sum(c.kept_frames for c in summary.counts.values())
+
+    # Env observations (as the policy sees them in lerobot-eval) and dataset features agree key for key.
+    cfg = AwmMetaWorldEnv(task="reach", cameras="front,top", render_size=40)
+    policy_features = env_to_policy_features(cfg)
+    assert set(ds.features) - DATASET_DEFAULT_KEYS == set(policy_features)
+    item = ds[0]
+    for key, feature in policy_features.items():
+        assert tuple(item[key].shape) == feature.shape, key
+    assert ds.meta.camera_keys == ["observation.images.front", "observation.images.top"]
+
+    actions = np.stack([ds[i][ACTION].numpy() for i in range(0, ds.num_frames, 7)])
+    assert (np.abs(actions) <= 1).all()
+    train = {p for t in TASKS_RECORDED for p in TASKS[t].train_instructions}
+    assert set(ds.meta.tasks.index) <= train
+    info = json.loads((root / recording.RECORDING_INFO).read_text())
+    assert info["env_kwargs"]["seed_split"] == "train" and info["action_noise"] == 0.05
+
+
+def test_no_heldout_phrasing_in_training_data(recorded):
+    root, _ = recorded
+    ds = LeRobotDataset("local/mw_test", root=root)
+    heldout = {p for task in TASKS.values() for p in task.heldout_instructions}
+    recorded_tasks = set(ds.meta.tasks.index)
+    assert recorded_tasks and not recorded_tasks & heldout
+    frames_tasks = {ds[i]["task"] for i in range(0, ds.num_frames, 5)}
+    assert not frames_tasks & heldout
+
+
+def test_episode_is_deterministic_and_records_the_executed_action():
+    env = SUITE.make_env("reach", seed_split="train", render_size=32)
+    expert = SUITE.make_expert(env)
+    try:
+        runs = [recording.run_episode(env, expert, 11, 0.3, np.random.default_rng(5)) for _ in range(2)]
+        clean, _ = recording.run_episode(env, expert, 11, 0.0, np.random.default_rng(5))
+    finally:
+        env.close()
+    (a, ok_a), (b, ok_b) = runs
+    assert len(a) == len(b) and ok_a == ok_b
+    for fa, fb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(fa[ACTION], fb[ACTION])
+        np.testing.assert_array_equal(fa["observation.images.front"], fb["observation.images.front"])
+    noisy = np.stack([f[ACTION] for f in a])
+    assert (np.abs(noisy) <= 1).all()
+    assert not np.allclose(
+        noisy[: len(clean)][:5], np.stack([f[ACTION] for f in clean])[:5]
+    )  # noise was added
+
+
+class _InterruptingSuite:
+    """The Meta-World suite, but Ctrl-C arrives after `after` expert actions."""
+
+    def __init__(self, after):
+        self.name, self.fps, self.after = SUITE.name, SUITE.fps, after
+
+    def resolve_tasks(self, spec):
+        return SUITE.resolve_tasks(spec)
+
+    def make_env(self, task, **kwargs):
+        return SUITE.make_env(task, **kwargs)
+
+    def make_expert(self, env):
+        inner, suite = SUITE.make_expert(env), self
+
+        class Expert:
+            def reset(self):
+                inner.reset()
+
+            def act(self):
+                suite.after -= 1
+                if suite.after < 0:
+                    raise KeyboardInterrupt
+                return inner.act()
+
+        return Expert()
+
+
+def test_interrupted_recording_leaves_no_dataset(tmp_path):
+    root = tmp_path / "mw"
+    with pytest.raises(KeyboardInterrupt):
+        # reach takes ~45 steps: one episode is saved, the second is cut off mid-way.
+        recording.record(
+            _InterruptingSuite(after=70), ["reach"], 3, root, "local/x", env_kwargs={"render_size": 32}
+        )
+    assert not root.exists()
+    assert list(tmp_path.iterdir()) == []  # the partial directory was removed too
+    with pytest.raises(Exception):  # noqa: B017  (offline: not on disk, and the hub cannot be reached)
+        LeRobotDataset("local/x", root=root)
+
+
+def test_bad_recording_arguments(tmp_path):
+    with pytest.raises(ValueError, match="episodes_per_task"):
+        recording.record(SUITE, ["reach"], 0, tmp_path / "a", "local/a")
+    with pytest.raises(ValueError, match="action_noise"):
+        recording.record(SUITE, ["reach"], 1, tmp_path / "a", "local/a", action_noise=-0.1)
+    (tmp_path / "taken").mkdir()
+    with pytest.raises(FileExistsError, match="root"):
+        recording.record(SUITE, ["reach"], 1, tmp_path / "taken", "local/a")
+    with pytest.raises(ValueError, match="suite"):
+        parse_suite_spec("robocasa:all")
+    with pytest.raises(ValueError, match="task"):
+        parse_suite_spec("metaworld:push,flip")
+    with pytest.raises(ValueError, match="render_size"):
+        recording.record(SUITE, ["reach"], 1, tmp_path / "b", "local/b", env_kwargs={"render_size": 4})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]
