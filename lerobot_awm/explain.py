@@ -102,7 +102,6 @@ def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode
                     frames.append(draw_rationale(obs["pixels"][cameras[0]], rationale, cameras[0]))
                 if draws:
                     faithfulness += _perturbation_faithfulness(policy, batch, perturbation, draws, generator)
-                    policy.last_rationale = [rationale]
             poses.append((obs["objects.pose"][:, :3].copy(), obs["objects.present"].copy()))
             action = postprocessor(action)[0].numpy()
             obs, _, terminated, truncated, info = env.step(action)

@@ -7,7 +7,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-import torch
 from torch import Tensor
 
 from .objects import OBJECT_VOCABULARY
@@ -16,20 +15,18 @@ ONTO_DISTANCE = 0.05  # m: a predicted destination this close to another object 
 AXIS_WORDS = (("right", "left"), ("forward", "back"), ("up", "down"))  # +/- world x, y, z
 
 
-def _relation(index: int, now: Tensor, future: Tensor, names: list[str]) -> str:
+def _relation(index: int, now: np.ndarray, future: np.ndarray, names: list[str]) -> str:
     """Where object `index` goes relative to the others: onto / towards one of them, else a direction."""
     others = [j for j in range(len(names)) if j != index]
     if others:
-        destination = future[index]
-        distances = torch.stack([(destination - future[j]).norm() for j in others])
-        closest = others[int(distances.argmin())]
-        if float(distances.min()) < ONTO_DISTANCE:
-            return f"onto the {names[closest]}"
-        approach = torch.stack([(now[index] - now[j]).norm() - (destination - now[j]).norm() for j in others])
-        if float(approach.max()) > 0.5 * float((future[index] - now[index]).norm()):
+        distances = np.linalg.norm(future[others] - future[index], axis=-1)  # (K-1,)
+        if distances.min() < ONTO_DISTANCE:
+            return f"onto the {names[others[int(distances.argmin())]]}"
+        approach = np.linalg.norm(now[others] - now[index], axis=-1) - np.linalg.norm(now[others] - future[index], axis=-1)
+        if approach.max() > 0.5 * np.linalg.norm(future[index] - now[index]):
             return f"towards the {names[others[int(approach.argmax())]]}"
     displacement = future[index] - now[index]
-    axis = int(displacement.abs().argmax())
+    axis = int(np.abs(displacement).argmax())
     return AXIS_WORDS[axis][0 if displacement[axis] > 0 else 1]
 
 
@@ -39,29 +36,25 @@ def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras
 
     now / future: ObjectReadout outputs with position (B, K, 3), class_logits (B, K, V), box_center (B, K, C, 2).
     """
-    probabilities = future["class_logits"].softmax(-1)  # (B, K, V)
-    confidence, classes = probabilities.max(-1)  # (B, K)
+    confidence, classes = (t.numpy() for t in future["class_logits"].float().softmax(-1).max(-1))  # (B, K)
+    p_now, p_future = now["position"].float().numpy(), future["position"].float().numpy()  # (B, K, 3)
+    c_now, c_future = now["box_center"].float().numpy(), future["box_center"].float().numpy()  # (B, K, C, 2)
+    moved = np.linalg.norm(p_future - p_now, axis=-1)  # (B, K)
     rationales = []
     for b in range(classes.shape[0]):
-        names = [OBJECT_VOCABULARY[int(c)] for c in classes[b]]
-        p_now, p_future = now["position"][b].float(), future["position"][b].float()  # (K, 3)
-        moved = (p_future - p_now).norm(dim=-1)  # (K,)
-        objects = []
-        for k, name in enumerate(names):
-            objects.append({
+        names = [OBJECT_VOCABULARY[c] for c in classes[b].tolist()]
+        objects = [
+            {
                 "slot": k, "name": name, "confidence": round(float(confidence[b, k]), 3),
-                "position_now": [round(float(x), 4) for x in p_now[k]],
-                "position_future": [round(float(x), 4) for x in p_future[k]],
-                "distance_moved": round(float(moved[k]), 4), "moves": bool(moved[k] > move_threshold),
-                "box_center_now": {cam: [round(float(x), 4) for x in now["box_center"][b, k, c]] for c, cam in enumerate(cameras)},
-                "box_center_future": {cam: [round(float(x), 4) for x in future["box_center"][b, k, c]] for c, cam in enumerate(cameras)},
-            })
-        movers = sorted((k for k in range(len(names)) if moved[k] > move_threshold), key=lambda k: -float(moved[k]))
-        if movers:
-            main = movers[0]
-            sentence = f"the {names[main]} moves {_relation(main, p_now, p_future, names)}"
-        else:
-            sentence = "nothing moves"
+                "position_now": p_now[b, k].round(4).tolist(), "position_future": p_future[b, k].round(4).tolist(),
+                "distance_moved": round(float(moved[b, k]), 4), "moves": bool(moved[b, k] > move_threshold),
+                "box_center_now": dict(zip(cameras, c_now[b, k].round(4).tolist(), strict=True)),
+                "box_center_future": dict(zip(cameras, c_future[b, k].round(4).tolist(), strict=True)),
+            }
+            for k, name in enumerate(names)
+        ]
+        movers = [int(k) for k in np.argsort(-moved[b]) if moved[b, k] > move_threshold]
+        sentence = f"the {names[movers[0]]} moves {_relation(movers[0], p_now[b], p_future[b], names)}" if movers else "nothing moves"
         rationales.append({"sentence": sentence, "moving": [names[k] for k in movers], "objects": objects})
     return rationales
 
