@@ -101,8 +101,17 @@ class Target:
     grip: float
 
 
-# A stage: duration in control steps and a function of the env giving (left, right) targets, None = hold.
-Stage = tuple[int, Callable[[AlohaSuiteEnv], tuple[Target | None, Target | None]]]
+@dataclass
+class Stage:
+    """`targets(env)` gives the (left, right) targets reached after `duration` steps, None = keep the last.
+
+    Evaluated once when the stage starts, or at every step when `track` is set: stages that place one held
+    part relative to another re-read the parts' poses so that slips in the grasp are corrected on the way.
+    """
+
+    duration: int
+    targets: Callable[[AlohaSuiteEnv], tuple[Target | None, Target | None]]
+    track: bool = False
 
 
 def _smooth(t: float) -> float:
@@ -144,21 +153,25 @@ class ScriptedExpert:
         self._stage, self._t = -1, 0
         self._duration = 0
 
+    def _update_goal(self) -> None:
+        for side, target in zip(SIDES, self.stages[self._stage].targets(self.env), strict=True):
+            if target is not None:
+                self._goal[side] = target
+
     def _next_stage(self) -> None:
         self._start = dict(self._goal)
         self._stage += 1
         self._t = 0
         if self._stage < len(self.stages):
-            self._duration, fn = self.stages[self._stage]
-            targets = fn(self.env)
-            for side, target in zip(SIDES, targets, strict=True):
-                if target is not None:
-                    self._goal[side] = target
+            self._duration = self.stages[self._stage].duration
+            self._update_goal()
 
     def act(self) -> np.ndarray:
         """(14,) joint-position action: per arm 6 joint targets then the normalized gripper command."""
         if self._t >= self._duration:
             self._next_stage()
+        elif self._stage < len(self.stages) and self.stages[self._stage].track:
+            self._update_goal()
         self._t += 1
         alpha = _smooth(min(1.0, self._t / max(1, self._duration)))
         action = []
@@ -174,8 +187,9 @@ class ScriptedExpert:
 # ----- plans ----------------------------------------------------------------------------------------------
 
 # Tool-point height above the table top (z = 0) for every top-down grasp: the prong tips, 0.024 beyond the
-# tool point, then clear the table by 8 mm while the pads still reach the lower half of each part.
-GRASP_HEIGHT = 0.032
+# tool point, clear the table by 2 mm. Only the tapered tips reach the 2 cm peg, so every millimetre deeper
+# makes the grasp hold better under jittery (noisy) commands: 6 mm higher, 0.01 rad noise drops most pegs.
+GRASP_HEIGHT = 0.026
 LIFT = 0.10  # how high above its grasp a part is approached and lifted
 HANDOVER = np.array([0.0, 0.5, 0.22])  # where the cube is handed over
 
@@ -207,9 +221,8 @@ def transfer_cube_stages() -> list[Stage]:
         return left, Target(HANDOVER + [0.03, 0, 0], RIGHT_FORWARD, GRIP_CLOSED)
 
     def left_approach(env):
-        cube, _ = env.object_pose("cube")
-        state["held"] = cube
-        return Target(cube - [0.005, 0, 0], LEFT_FORWARD_ROLLED, GRIP_OPEN), None
+        state["held"], _ = env.object_pose("cube")
+        return Target(state["held"] - [0.005, 0, 0], LEFT_FORWARD_ROLLED, GRIP_OPEN), None
 
     def close_left(env):
         return Target(state["held"] - [0.005, 0, 0], LEFT_FORWARD_ROLLED, GRIP_CLOSED), None
@@ -224,22 +237,22 @@ def transfer_cube_stages() -> list[Stage]:
         return None, None
 
     return [
-        (30, above_cube),
-        (20, descend),
-        (12, close_right),
-        (20, lift),
-        (40, to_handover),
-        (25, left_approach),
-        (12, close_left),
-        (10, open_right),
-        (20, retreat_right),
-        (20, hold),
+        Stage(30, above_cube),
+        Stage(20, descend),
+        Stage(12, close_right),
+        Stage(20, lift),
+        Stage(40, to_handover),
+        Stage(25, left_approach, track=True),
+        Stage(12, close_left),
+        Stage(10, open_right),
+        Stage(20, retreat_right),
+        Stage(20, hold),
     ]
 
 
 PEG_HALF_LENGTH = 0.06  # the peg's half length along its axis (world x at rest)
 SOCKET_HALF_LENGTH = 0.06  # the socket tube's half length along its axis (world x at rest)
-GRIP_OFFSET = 0.03  # grasp each part this far from its centre, at its outer end, leaving the inner end free
+GRIP_OFFSET = 0.015  # grasp each part this far from its centre, towards its outer end (less torque to slip)
 SOCKET_MEET = np.array([-0.06, 0.5, 0.18])  # where the left arm holds the socket's centre for the insertion
 
 
@@ -300,15 +313,14 @@ def insertion_stages() -> list[Stage]:
         return None, None
 
     return [
-        (35, above_parts),
-        (20, descend),
-        (12, close),
-        (25, lift),
-        (40, present_socket),
-        (30, align),
-        (15, align),  # again, from where the first alignment left the parts
-        (30, insert),
-        (20, hold),
+        Stage(35, above_parts),
+        Stage(20, descend),
+        Stage(12, close),
+        Stage(25, lift),
+        Stage(40, present_socket),
+        Stage(40, align, track=True),
+        Stage(30, insert, track=True),
+        Stage(20, hold),
     ]
 
 
