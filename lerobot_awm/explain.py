@@ -82,7 +82,8 @@ def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode
     successes = []
     for episode in range(episodes):
         task = tasks[episode % len(tasks)]
-        kwargs = {"seed_split": "eval", "instruction_split": "heldout"}
+        image_size = next(iter(policy.config.image_features.values())).shape[-1]  # render what the policy saw
+        kwargs = {"seed_split": "eval", "instruction_split": "heldout", "render_size": image_size}
         if episode_length:
             kwargs["episode_length"] = episode_length
         env = suite.make_env(task, **kwargs)
