@@ -10,6 +10,7 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
+from .checkpoint_compat import apply_field_aliases
 from .loss_weighting import LOSS_WEIGHTINGS
 from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key, is_object_key
 
@@ -153,6 +154,7 @@ class AWMVLAConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        apply_field_aliases(self)  # renamed / removed fields of older versions (checkpoint_compat.py)
         self._validate_values()
 
     def _validate_values(self) -> None:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import copy
+import logging
 from collections import deque
 
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
@@ -14,10 +16,12 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from .alignment import FutureProjector, ema_update, masked_cosine_alignment, pool_targets
+from .checkpoint_compat import add_digest, check_config_file, load_verified_state_dict
 from .configuration_awm_vla import AWMVLAConfig, camera_name
 from .dit import FlowMatchingDiT
 from .language import InstructionEmbedder
 from .loss_weighting import combine_losses
+from .mgda import min_norm_weights
 from .object_alignment import (
     FixedObjectEmbedding,
     ObjectDecoder,
@@ -33,6 +37,9 @@ from .vl_encoder import VisionLanguageEncoder
 
 TASK = "task"
 ACTION_IS_PAD = f"{ACTION}_is_pad"
+MODEL_FILE = "model.safetensors"
+
+logger = logging.getLogger(__name__)
 
 INSTALL_NOTE = """
 ## Using this AWM-VLA checkpoint
@@ -50,6 +57,10 @@ lerobot-eval --policy.path=<this repo id> --env.type=<env> ...
 class AWMVLAPolicy(PreTrainedPolicy):
     config_class = AWMVLAConfig
     name = "awm_vla"
+    # FSDP wrap units (accelerate's TRANSFORMER_BASED_WRAP reads `_no_split_modules`): each transformer block,
+    # and each vision-language encoder as a whole, so the frozen EMA target never shares a flat parameter with
+    # trainable weights (FSDP needs one requires_grad per unit unless use_orig_params=True).
+    _no_split_modules = ["VisionLanguageEncoder", "SelfAttentionBlock", "QFormerBlock", "AdaLNDiTBlock"]
 
     def __init__(self, config: AWMVLAConfig, **kwargs):
         super().__init__(config)
@@ -87,7 +98,8 @@ class AWMVLAPolicy(PreTrainedPolicy):
             self.object_embedding = FixedObjectEmbedding(config.hidden_dim)
             self.object_decoder = ObjectDecoder(config.num_future_tokens, config.num_objects, config.hidden_dim, config.hidden_dim)
             self.object_readout = ObjectReadout(config.hidden_dim, len(self.box_cameras))
-        self.last_rationale: list[dict] | None = None
+        self._pending_rationale: tuple[dict, dict] | None = None
+        self._last_rationale: list[dict] | None = None
         self._rationale_log = RationaleLog(config.rationale_dir) if config.rationale_dir else None
         self.reset()
 
@@ -109,6 +121,20 @@ class AWMVLAPolicy(PreTrainedPolicy):
     @property
     def explains(self) -> bool:
         return bool(self.config.object_alignment and self.config.rationales)
+
+    @property
+    def last_rationale(self) -> list[dict] | None:
+        """One rationale per batch element for the last predicted chunk (None before any, or when off).
+
+        Decoded into words on first access, so that inference pays only for Psi and the readout head.
+        """
+        if self._pending_rationale is not None:
+            now, future = self._pending_rationale
+            self._last_rationale = decode_rationales(
+                now, future, [camera_name(k) for k in self.box_cameras], self.config.rationale_move_threshold
+            )
+            self._pending_rationale = None
+        return self._last_rationale
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -143,12 +169,13 @@ class AWMVLAPolicy(PreTrainedPolicy):
 
         actions = euler_integrate(velocity, noise.to(state.device), self.config.num_inference_steps)
         if self.explains:
-            # The last Euler step's future tokens, decoded into per-object predictions.
+            # The last Euler step's future tokens, decoded into per-object readouts; words come on first access.
             now, future = self.object_decoder(readouts[-1][:, self.action_head.future_slice])
-            self.last_rationale = decode_rationales(
-                self.object_readout(now), self.object_readout(future), [camera_name(k) for k in self.box_cameras],
-                self.config.rationale_move_threshold,
+            self._pending_rationale = (
+                {k: v.detach().cpu() for k, v in self.object_readout(now).items()},
+                {k: v.detach().cpu() for k, v in self.object_readout(future).items()},
             )
+            self._last_rationale = None
             if self._rationale_log is not None:
                 self._rationale_log.append(self.last_rationale)
         return actions
@@ -172,7 +199,8 @@ class AWMVLAPolicy(PreTrainedPolicy):
             noisy_actions = sample_noise((batch_size, cfg.chunk_size, action_dim), state.device)
             time = torch.ones(batch_size, device=state.device)
         else:
-            actions = self._check_actions(batch[ACTION], batch_size)  # (B, chunk, A)
+            action_valid = self._action_valid(batch, batch_size)  # (B, chunk) bool
+            actions = self._check_actions(batch[ACTION], batch_size, action_valid)  # (B, chunk, A)
             noise = sample_noise(actions.shape, actions.device)
             time = sample_time_beta(
                 batch_size, actions.device, alpha=cfg.time_sampling_alpha, beta=cfg.time_sampling_beta,
@@ -185,8 +213,9 @@ class AWMVLAPolicy(PreTrainedPolicy):
 
         losses: dict[str, Tensor] = {}
         info: dict[str, float] = {}
+        has_targets: dict[str, bool] = {}
         if not action_free:
-            action_valid = ~batch[ACTION_IS_PAD] if ACTION_IS_PAD in batch else torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device)
+            has_targets["fm"] = bool(action_valid.any())
             squared_error = F.mse_loss(velocity, noise - actions, reduction="none")  # (B, chunk, A)
             weight = action_valid.unsqueeze(-1).to(squared_error.dtype).expand_as(squared_error)
             losses["fm"] = (squared_error * weight).sum() / weight.sum().clamp(min=1.0)
@@ -200,22 +229,84 @@ class AWMVLAPolicy(PreTrainedPolicy):
             predicted = self.future_projector(future_activations)  # (B, M, D)
             losses["align"], mean_cosine = masked_cosine_alignment(predicted, pool_targets(target, cfg.num_future_tokens), future[1])
             info.update(align_cosine=mean_cosine.item(), align_valid_fraction=future[1].float().mean().item())
+            has_targets["align"] = bool(future[1].any())
 
         extra = torch.zeros((), device=state.device)
         if cfg.object_alignment:
             losses["obj"], extra, object_info = self._object_losses(batch, images, future, future_activations, target_tokens, language, language_mask)
             info.update(object_info)
+            has_targets["obj"] = object_info["obj_valid_fraction"] > 0
 
-        loss, weights = combine_losses(
-            losses, cfg.loss_weighting,
-            {"fm": 1.0, "align": cfg.global_alignment_weight, "obj": cfg.object_alignment_weight},
-            shared_parameters=self._shared_parameters() if cfg.loss_weighting == "mgda" else None,
-            shared_representation=readout, normalize=cfg.mgda_normalization,
-        )
+        loss, weights = self._combine(losses, has_targets, readout)
         loss = loss + extra  # the readout head's own loss: no parameter in common with the others
         info.update({f"loss_{name}": value.item() for name, value in losses.items()})
         info.update({f"weight_{name}": value for name, value in weights.items()})
         return loss, info
+
+    def _combine(self, losses: dict[str, Tensor], has_targets: dict[str, bool], readout: Tensor) -> tuple[Tensor, dict[str, float]]:
+        """Weighted sum of the losses that have at least one valid target in the (global) batch.
+
+        A loss with no valid target (every future frame padding, every object absent, every action padded) is a
+        constant 0 with a zero gradient: it is left out and gets weight 0. Kept in, MGDA would put all the weight
+        on it (a zero gradient is the min-norm point) and the step would learn nothing from the other losses.
+        Under torch.distributed (world size > 1, as with accelerate/DDP) the MGDA weights are computed from the
+        gradients of the whole global batch (gathered from every process), so all processes use the same weights,
+        equal to single-process MGDA on that batch; every process must then call forward in step, as DDP does.
+        """
+        cfg = self.config
+        fixed = {"fm": 1.0, "align": cfg.global_alignment_weight, "obj": cfg.object_alignment_weight}
+        mgda = cfg.loss_weighting != "fixed" and torch.is_grad_enabled()
+        distributed = mgda and _world_size() > 1
+        names = list(losses)
+        flags = torch.tensor([float(has_targets[name]) for name in names], device=readout.device)
+        if distributed:
+            dist.all_reduce(flags, op=dist.ReduceOp.MAX)  # a target anywhere in the global batch counts
+        active = {name: losses[name] for name, flag in zip(names, flags.tolist(), strict=True) if flag > 0}
+        if not active:  # nothing to learn from this batch: a zero loss that keeps the graph for backward
+            return sum(0.0 * value for value in losses.values()), dict.fromkeys(names, 0.0)
+        if distributed and len(active) >= 2:
+            total, weights = combine_losses(active, "fixed", self._synchronised_mgda_weights(active, readout))
+        else:
+            total, weights = combine_losses(
+                active, cfg.loss_weighting, fixed,
+                shared_parameters=self._shared_parameters() if cfg.loss_weighting == "mgda" else None,
+                shared_representation=readout, normalize=cfg.mgda_normalization,
+            )
+        return total, {name: weights.get(name, 0.0) for name in names}
+
+    def _synchronised_mgda_weights(self, losses: dict[str, Tensor], readout: Tensor) -> dict[str, float]:
+        """MGDA weights from the gradients of the global batch, identical on every process.
+
+        The DDP objective is the mean over processes of each process's loss. Its gradient w.r.t. the shared
+        parameters ("mgda") is the mean of the per-process gradients (all-reduce); w.r.t. the shared
+        representation ("mgda_ub") it is the per-process gradients of each process's samples, concatenated and
+        divided by the world size (all-gather). The loss values used by the loss-based normalisations are
+        averaged the same way. The solve then runs on identical inputs everywhere.
+        """
+        cfg = self.config
+        names = list(losses)
+        wrt = [p for p in self._shared_parameters() if p.requires_grad] if cfg.loss_weighting == "mgda" else [readout]
+        local = []
+        for name in names:
+            parts = torch.autograd.grad(losses[name], wrt, retain_graph=True, allow_unused=True)
+            local.append(torch.cat([(g if g is not None else torch.zeros_like(w)).flatten() for g, w in zip(parts, wrt, strict=True)]))
+        local_grads = torch.stack(local)  # (n_losses, N)
+        world = dist.get_world_size()
+        if cfg.loss_weighting == "mgda":
+            dist.all_reduce(local_grads)
+            grads = local_grads / world
+        else:
+            sizes = [torch.zeros(1, dtype=torch.long, device=local_grads.device) for _ in range(world)]
+            dist.all_gather(sizes, torch.tensor([local_grads.shape[1]], device=local_grads.device))
+            sizes = [int(size) for size in sizes]
+            padded = F.pad(local_grads, (0, max(sizes) - local_grads.shape[1]))
+            gathered = [torch.empty_like(padded) for _ in range(world)]
+            dist.all_gather(gathered, padded)
+            grads = torch.cat([g[:, :size] for g, size in zip(gathered, sizes, strict=True)], dim=1) / world
+        loss_values = torch.stack([losses[name].detach() for name in names])
+        dist.all_reduce(loss_values)
+        lam = min_norm_weights(list(grads), normalize=cfg.mgda_normalization, losses=list(loss_values / world))
+        return {name: len(names) * float(lam[i]) for i, name in enumerate(names)}
 
     def _shared_parameters(self) -> list[torch.nn.Parameter]:
         """Parameters every loss depends on: the encoder and the DiT up to the readout layer (exact MGDA)."""
@@ -239,8 +330,13 @@ class AWMVLAPolicy(PreTrainedPolicy):
                     f"got {tuple(batch[key].shape) if key in batch else 'nothing'}."
                 )
         present = batch[OBJECTS_PRESENT] > 0.5  # (B, 2, K)
-        class_id, pose = batch[OBJECTS_CLASS_ID], batch[OBJECTS_POSE]  # (B, 2, K), (B, 2, K, 7)
-        boxes = [batch[box_key(camera_name(k))] for k in self.box_cameras]  # each (B, 2, K, 4)
+        # Annotations of absent slots are never read (zeroed: they may hold anything, NaN included).
+        slot = present[..., None]
+        class_id = torch.where(present, batch[OBJECTS_CLASS_ID], 0)  # (B, 2, K)
+        pose = torch.where(slot, batch[OBJECTS_POSE], 0)  # (B, 2, K, 7)
+        boxes = [torch.where(slot, batch[box_key(camera_name(k))], 0) for k in self.box_cameras]  # each (B, 2, K, 4)
+        for key, values in ((OBJECTS_POSE, pose), *zip([box_key(camera_name(k)) for k in self.box_cameras], boxes, strict=True)):
+            _require_finite(key, values, " (present objects)")
         valid = present.clone()
         valid[:, 1] &= future_valid[:, None]
 
@@ -285,6 +381,31 @@ class AWMVLAPolicy(PreTrainedPolicy):
             seen_count = seen_count + seen.float()
         return total / torch.as_tensor(seen_count).clamp(min=1.0).unsqueeze(-1), torch.as_tensor(seen_count) > 0
 
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, config=None, **kwargs):
+        """LeRobot's from_pretrained, after checking the checkpoint's config.json against this plugin version
+        (unknown fields, fields of older versions); the weights then load strictly. See checkpoint_compat.py."""
+        config_file = _checkpoint_config_file(pretrained_name_or_path, kwargs)
+        if config_file is not None:
+            check_config_file(config_file, cls.config_class)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+
+    def _save_pretrained(self, save_directory, state_dict=None) -> None:
+        """LeRobot's save, plus a digest of the tensors in model.safetensors' metadata (checked on load)."""
+        super()._save_pretrained(save_directory, state_dict=state_dict)
+        model_file = save_directory / MODEL_FILE
+        if model_file.is_file():  # a sharded save (huge FSDP state dicts) has no single file: no digest
+            add_digest(model_file)
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """Always strict: a truncated, corrupted, incomplete or mismatched file raises a CheckpointError
+        (LeRobot's strict=False would leave the missing parts randomly initialised). See checkpoint_compat.py."""
+        from lerobot.utils.device_utils import resolve_safetensors_device
+
+        load_verified_state_dict(model, model_file, resolve_safetensors_device(map_location))
+        return model
+
     def generate_model_card(self, *args, **kwargs):
         card = super().generate_model_card(*args, **kwargs)
         card.text = card.text + INSTALL_NOTE
@@ -308,6 +429,7 @@ class AWMVLAPolicy(PreTrainedPolicy):
             state = state[:, 0]
         if state.ndim != 2 or state.shape[-1] != expected_state:
             raise ValueError(f"awm_vla: `{OBS_STATE}` has shape {tuple(batch[OBS_STATE].shape)}; expected (B, {expected_state}).")
+        _require_finite(OBS_STATE, state)
 
         images, future_images = {}, {}
         future_valid = torch.ones(state.shape[0], dtype=torch.bool, device=state.device)
@@ -321,6 +443,7 @@ class AWMVLAPolicy(PreTrainedPolicy):
                     f"or, in training with alignment, (B, 2, {', '.join(map(str, expected))})."
                 )
             images[key] = frames[:, 0] if has_time else frames
+            _require_finite(key, images[key])
             if need_future:
                 if not has_time or frames.shape[1] < 2:
                     raise ValueError(
@@ -332,6 +455,13 @@ class AWMVLAPolicy(PreTrainedPolicy):
                 pad_key = f"{key}_is_pad"
                 if pad_key in batch:
                     future_valid = future_valid & ~batch[pad_key][:, -1].bool()
+        if need_future:
+            # A padded future frame is never read: zeroed, so whatever it holds (LeRobot repeats the episode's last
+            # frame; other loaders may leave NaN) cannot reach the masked losses.
+            keep = future_valid.view(-1, 1, 1, 1)
+            for key, frames in future_images.items():
+                future_images[key] = torch.where(keep, frames, torch.zeros((), dtype=frames.dtype, device=frames.device))
+                _require_finite(key, future_images[key], " (future frame)")
         return images, state, ((future_images, future_valid) if need_future else None)
 
     def _instruction_tokens(self, batch: dict, batch_size: int) -> tuple[Tensor, Tensor]:
@@ -341,10 +471,63 @@ class AWMVLAPolicy(PreTrainedPolicy):
         tasks = [tasks] if isinstance(tasks, str) else list(tasks)
         if len(tasks) != batch_size or not all(isinstance(t, str) for t in tasks):
             raise ValueError(f"awm_vla: `{TASK}` must be {batch_size} strings (one per sample); got {tasks!r:.200}.")
+        if any(not t.strip() for t in tasks):
+            # Allowed (e.g. video without instructions): the encoder's embedding of the empty text, one cache entry.
+            if not getattr(self, "_warned_empty_instruction", False):
+                logger.warning("awm_vla: empty `%s` (instruction); the policy is conditioned on the empty text.", TASK)
+                self._warned_empty_instruction = True
+            tasks = [t if t.strip() else "" for t in tasks]
         return self.instructions(tasks, self.action_head.action_position.device)
 
-    def _check_actions(self, actions: Tensor, batch_size: int) -> Tensor:
+    def _action_valid(self, batch: dict, batch_size: int) -> Tensor:
+        expected = (batch_size, self.config.chunk_size)
+        device = self.action_head.action_position.device
+        if ACTION_IS_PAD not in batch:
+            return torch.ones(expected, dtype=torch.bool, device=device)
+        pad = batch[ACTION_IS_PAD]
+        if tuple(pad.shape) != expected:
+            raise ValueError(f"awm_vla: `{ACTION_IS_PAD}` has shape {tuple(pad.shape)}; expected {expected} (B, chunk_size).")
+        return ~pad.bool()
+
+    def _check_actions(self, actions: Tensor, batch_size: int, valid: Tensor) -> Tensor:
+        """Shape check; padded steps are zeroed (never read) and the others must be finite."""
         expected = (batch_size, self.config.chunk_size, self.config.action_feature.shape[0])
         if tuple(actions.shape) != expected:
             raise ValueError(f"awm_vla: `{ACTION}` has shape {tuple(actions.shape)}; expected {expected} (B, chunk_size, action_dim).")
+        actions = torch.where(valid.unsqueeze(-1), actions, torch.zeros((), dtype=actions.dtype, device=actions.device))
+        _require_finite(ACTION, actions, " (unpadded steps)")
         return actions
+
+
+def _require_finite(key: str, values: Tensor, where: str = "") -> None:
+    """NaN/inf inputs are refused: they would turn every loss (or the actions sent to a robot) into NaN."""
+    if values.is_floating_point() and not bool(torch.isfinite(values).all()):
+        samples = (~torch.isfinite(values)).flatten(1).any(dim=1).nonzero().flatten().tolist()
+        raise ValueError(
+            f"awm_vla: `{key}`{where} contains NaN or inf (batch samples {samples[:8]}); expected finite values. "
+            "Check the sensor, the dataset or its normalisation statistics (a zero std gives inf)."
+        )
+
+
+def _checkpoint_config_file(name_or_path, kwargs: dict):
+    """The checkpoint's config.json on disk (a local directory, or the hub's cached copy), or None if unavailable
+    (LeRobot's loader then reports the missing file itself)."""
+    import os
+
+    if os.path.isdir(name_or_path):
+        path = os.path.join(name_or_path, "config.json")
+        return path if os.path.isfile(path) else None
+    try:
+        from huggingface_hub import hf_hub_download
+
+        return hf_hub_download(
+            repo_id=str(name_or_path), filename="config.json", revision=kwargs.get("revision"),
+            cache_dir=kwargs.get("cache_dir"), token=kwargs.get("token"),
+            local_files_only=kwargs.get("local_files_only", False),
+        )
+    except Exception:  # noqa: BLE001  (offline, unknown repo, ...: the regular loader raises the real error)
+        return None
+
+
+def _world_size() -> int:
+    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
