@@ -16,8 +16,11 @@ AXIS_WORDS = (("right", "left"), ("forward", "back"), ("up", "down"))  # +/- wor
 
 
 def _relation(index: int, now: np.ndarray, future: np.ndarray, names: list[str]) -> str:
-    """Where object `index` goes relative to the others: onto / towards one of them, else a direction."""
-    others = [j for j in range(len(names)) if j != index]
+    """Where object `index` goes relative to the others: onto / towards one of them, else a direction.
+
+    Slots read as the same class as the mover are not "others" ("the button moves onto the button").
+    """
+    others = [j for j in range(len(names)) if j != index and names[j] != names[index]]
     if others:
         distances = np.linalg.norm(future[others] - future[index], axis=-1)  # (K-1,)
         if distances.min() < ONTO_DISTANCE:

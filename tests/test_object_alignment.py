@@ -149,5 +149,9 @@ def test_decoded_rationale_says_which_object_moves_where():
     frame = np.zeros((64, 64, 3), dtype=np.uint8)
     drawn = draw_rationale(frame, rationale, "image")
     assert drawn.shape == frame.shape and drawn.any()
+    same_class = readouts([[0.0, 0.0, 0.1], [0.1, 0.0, 0.0], [0.3, 0.2, 0.0]], [1, 1, 2], [[[0.2, 0.2]], [[0.4, 0.4]], [[0.7, 0.6]]])
+    (confused,) = decode_rationales(same_class, readouts([[0.0, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0]], [1, 1, 2],
+                                    [[[0.4, 0.4]], [[0.7, 0.6]], [[0.7, 0.6]]]), ["image"], move_threshold=0.02)
+    assert confused["sentence"] == "the puck moves onto the goal"  # not "onto the puck": same class
     still = decode_rationales(now, now, ["image"], move_threshold=0.02)[0]
     assert still["sentence"] == "nothing moves" and not draw_rationale(frame, still, "image")[:50].any()
