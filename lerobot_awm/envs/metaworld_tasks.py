@@ -12,13 +12,18 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_awm.envs import suites
+from lerobot_awm.envs.suites import (  # noqa: F401  (re-exported: this suite's modules import them from here)
+    MAX_EPISODE_LENGTH,
+    RENDER_SIZE_RANGE,
+    SEED_OFFSETS,
+    SEEDS_PER_SPLIT,
+    check_episode_length,
+    check_render_size,
+    sim_seed,
+)
 from lerobot_awm.objects import (
     OBJECT_VOCABULARY,
-    OBJECTS_CLASS_ID,
-    OBJECTS_POSE,
-    OBJECTS_PRESENT,
-    POSE_DIM,
-    box_key,
 )
 
 FPS = 80  # Meta-World's control rate (frame_skip 5 x 2.5 ms)
@@ -33,14 +38,8 @@ CAMERAS: tuple[str, ...] = (
 DEFAULT_CAMERAS = "front"
 DEFAULT_RENDER_SIZE = 128
 DEFAULT_EPISODE_LENGTH = 200  # experts need 35-130 steps (peg-insert-side up to ~260)
-MAX_EPISODE_LENGTH = 5000
-RENDER_SIZE_RANGE = (32, 512)
 INSTRUCTION_SPLITS = ("train", "heldout")
 
-# A user seed s of split x runs the simulator with seed SEED_OFFSETS[x] + s, s in [0, SEEDS_PER_SPLIT): the
-# recorder (train) and lerobot-eval (eval) can never draw the same scene.
-SEEDS_PER_SPLIT = 1_000_000
-SEED_OFFSETS = {"train": 0, "eval": SEEDS_PER_SPLIT}
 
 _SPEC_PATH = Path(__file__).with_name("metaworld_tasks.json")
 
@@ -115,64 +114,9 @@ def resolve_tasks(spec: str | None) -> list[str]:
     return out
 
 
-def sim_seed(seed: int, seed_split: str) -> int:
-    """The simulator seed of user seed `seed` in `seed_split` (disjoint ranges per split)."""
-    if seed_split not in SEED_OFFSETS:
-        raise ValueError(f"seed_split: expected one of {tuple(SEED_OFFSETS)}, got {seed_split!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
-        raise TypeError(f"seed: expected an int, got {type(seed).__name__}")
-    if not 0 <= seed < SEEDS_PER_SPLIT:
-        raise ValueError(
-            f"seed: must be in [0, {SEEDS_PER_SPLIT}) so that seed splits never overlap, got {seed}"
-        )
-    return SEED_OFFSETS[seed_split] + int(seed)
-
-
 def parse_cameras(cameras: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
-    cams = (
-        tuple(c.strip() for c in cameras.split(",") if c.strip())
-        if isinstance(cameras, str)
-        else tuple(cameras)
-    )
-    if not cams or len(set(cams)) != len(cams) or any(c not in CAMERAS for c in cams):
-        raise ValueError(
-            f"cameras: expected distinct names from {CAMERAS} (comma-separated), got {cameras!r}"
-        )
-    return cams
-
-
-def check_render_size(render_size: int) -> int:
-    lo, hi = RENDER_SIZE_RANGE
-    if (
-        isinstance(render_size, bool)
-        or not isinstance(render_size, int | np.integer)
-        or not lo <= render_size <= hi
-    ):
-        raise ValueError(f"render_size: expected an int in [{lo}, {hi}] (pixels), got {render_size!r}")
-    return int(render_size)
-
-
-def check_episode_length(episode_length: int) -> int:
-    if (
-        isinstance(episode_length, bool)
-        or not isinstance(episode_length, int | np.integer)
-        or not 1 <= episode_length <= MAX_EPISODE_LENGTH
-    ):
-        raise ValueError(
-            f"episode_length: expected an int in [1, {MAX_EPISODE_LENGTH}], got {episode_length!r}"
-        )
-    return int(episode_length)
+    return suites.parse_cameras(cameras, CAMERAS)
 
 
 def observation_layout(cameras: tuple[str, ...], render_size: int) -> dict[str, tuple[str, tuple[int, ...]]]:
-    """Env observation key (`pixels/<cam>` for images) -> (policy key, shape); used by env and EnvConfig."""
-    layout: dict[str, tuple[str, tuple[int, ...]]] = {
-        f"pixels/{cam}": (f"observation.images.{cam}", (render_size, render_size, 3)) for cam in cameras
-    }
-    layout["agent_pos"] = ("observation.state", (STATE_DIM,))
-    layout["objects.present"] = (OBJECTS_PRESENT, (NUM_SLOTS,))
-    layout["objects.class_id"] = (OBJECTS_CLASS_ID, (NUM_SLOTS,))
-    layout["objects.pose"] = (OBJECTS_POSE, (NUM_SLOTS, POSE_DIM))
-    for cam in cameras:
-        layout[f"objects.box.{cam}"] = (box_key(cam), (NUM_SLOTS, 4))
-    return layout
+    return suites.observation_layout(cameras, render_size, STATE_DIM, NUM_SLOTS)

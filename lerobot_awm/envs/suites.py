@@ -42,6 +42,8 @@ from typing import Any, Protocol
 import numpy as np
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE, OBS_STR
 
+from lerobot_awm.objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, POSE_DIM, box_key
+
 # Suite name -> module exposing SUITE. Imported lazily: registering env types must not import simulators.
 SUITE_MODULES: dict[str, str] = {
     "metaworld": "lerobot_awm.envs.metaworld_suite",
@@ -50,6 +52,64 @@ SUITE_MODULES: dict[str, str] = {
 
 SEED_SPLITS = ("train", "eval")
 INSTRUCTION_SPLITS = ("train", "heldout")
+
+# Limits shared by every suite. A user seed s of split x draws the scene with seed SEED_OFFSETS[x] + s,
+# s in [0, SEEDS_PER_SPLIT): the recorder (train) and lerobot-eval (eval) can never see the same scene.
+MAX_EPISODE_LENGTH = 5000
+RENDER_SIZE_RANGE = (32, 512)
+SEEDS_PER_SPLIT = 1_000_000
+SEED_OFFSETS = {"train": 0, "eval": SEEDS_PER_SPLIT}
+
+
+def _is_int(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int | np.integer)
+
+
+def sim_seed(seed: int, seed_split: str) -> int:
+    """The scene seed of user seed `seed` in `seed_split` (disjoint ranges per split)."""
+    if seed_split not in SEED_OFFSETS:
+        raise ValueError(f"seed_split: expected one of {tuple(SEED_OFFSETS)}, got {seed_split!r}")
+    if not _is_int(seed):
+        raise TypeError(f"seed: expected an int, got {type(seed).__name__}")
+    if not 0 <= seed < SEEDS_PER_SPLIT:
+        raise ValueError(f"seed: must be in [0, {SEEDS_PER_SPLIT}) so that seed splits never overlap, got {seed}")
+    return SEED_OFFSETS[seed_split] + int(seed)
+
+
+def parse_cameras(cameras: str | tuple[str, ...] | list[str], known: tuple[str, ...]) -> tuple[str, ...]:
+    """Comma-separated (or listed) camera names, distinct and among the suite's `known` cameras."""
+    cams = tuple(c.strip() for c in cameras.split(",") if c.strip()) if isinstance(cameras, str) else tuple(cameras)
+    if not cams or len(set(cams)) != len(cams) or any(c not in known for c in cams):
+        raise ValueError(f"cameras: expected distinct names from {known} (comma-separated), got {cameras!r}")
+    return cams
+
+
+def check_render_size(render_size: int) -> int:
+    lo, hi = RENDER_SIZE_RANGE
+    if not _is_int(render_size) or not lo <= render_size <= hi:
+        raise ValueError(f"render_size: expected an int in [{lo}, {hi}] (pixels), got {render_size!r}")
+    return int(render_size)
+
+
+def check_episode_length(episode_length: int) -> int:
+    if not _is_int(episode_length) or not 1 <= episode_length <= MAX_EPISODE_LENGTH:
+        raise ValueError(f"episode_length: expected an int in [1, {MAX_EPISODE_LENGTH}], got {episode_length!r}")
+    return int(episode_length)
+
+
+def observation_layout(cameras: tuple[str, ...], render_size: int, state_dim: int,
+                       num_slots: int) -> dict[str, tuple[str, tuple[int, ...]]]:
+    """Env observation key (`pixels/<cam>` for images) -> (policy key, shape); env and EnvConfig use it."""
+    layout: dict[str, tuple[str, tuple[int, ...]]] = {
+        f"pixels/{cam}": (f"observation.images.{cam}", (render_size, render_size, 3)) for cam in cameras
+    }
+    layout["agent_pos"] = ("observation.state", (state_dim,))
+    layout["objects.present"] = (OBJECTS_PRESENT, (num_slots,))
+    layout["objects.class_id"] = (OBJECTS_CLASS_ID, (num_slots,))
+    layout["objects.pose"] = (OBJECTS_POSE, (num_slots, POSE_DIM))
+    for cam in cameras:
+        layout[f"objects.box.{cam}"] = (box_key(cam), (num_slots, 4))
+    return layout
 
 
 class Expert(Protocol):
