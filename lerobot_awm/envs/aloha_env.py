@@ -41,7 +41,8 @@ from lerobot_awm.envs.aloha_suite import (
     sim_seed,
 )
 from lerobot_awm.envs.fast_render import FreeCamera, SlotRenderer
-from lerobot_awm.objects import OBJECT_VOCABULARY, POSE_DIM
+from lerobot_awm.envs.suites import observation_space
+from lerobot_awm.objects import POSE_DIM
 
 XML_FILES = {
     "transfer_cube": "bimanual_viperx_transfer_cube.xml",
@@ -136,7 +137,7 @@ class AlohaSuiteEnv(gym.Env):
         self._n_substeps = round(DT / self.model.opt.timestep)
         self._index_model()
         self._layout = observation_layout(self.cameras, self.render_size)
-        self.observation_space = self._make_observation_space()
+        self.observation_space = observation_space(self._layout)
         # gym-aloha declares [-1, 1] although its actions are joint angles in radians; the true bounds are the
         # arm actuators' control ranges (MuJoCo clamps to them) and [0, 1] for the grippers.
         arm = self.model.actuator_ctrlrange[[*range(0, 6), *range(8, 14)]]  # (12, 2)
@@ -177,18 +178,6 @@ class AlohaSuiteEnv(gym.Env):
             self._g_peg, self._g_pin = gid("red_peg"), gid("pin")
             self._g_socket = [gid(f"socket-{i}") for i in range(1, 5)]
 
-    def _make_observation_space(self) -> spaces.Dict:
-        pixels, rest = {}, {}
-        for env_key, (_, shape) in self._layout.items():
-            if env_key.startswith("pixels/"):
-                pixels[env_key.removeprefix("pixels/")] = spaces.Box(0, 255, shape=shape, dtype=np.uint8)
-            elif env_key == "objects.class_id":
-                rest[env_key] = spaces.Box(-1, len(OBJECT_VOCABULARY) - 1, shape=shape, dtype=np.float32)
-            elif env_key == "objects.present" or env_key.startswith("objects.box."):
-                rest[env_key] = spaces.Box(0.0, 1.0, shape=shape, dtype=np.float32)
-            else:
-                rest[env_key] = spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
-        return spaces.Dict({"pixels": spaces.Dict(pixels), **rest})
 
     # ---- gymnasium API ------------------------------------------------------------------------------------
 

@@ -13,16 +13,17 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig, _make_vec_env_cls
 from lerobot.utils.constants import ACTION
+
 from lerobot_awm.envs import suites
 from lerobot_awm.envs.suites import (  # noqa: F401  (re-exported: this suite's modules import them from here)
     MAX_EPISODE_LENGTH,
     RENDER_SIZE_RANGE,
     SEED_OFFSETS,
     SEEDS_PER_SPLIT,
+    add_layout_features,
     check_episode_length,
     check_render_size,
     sim_seed,
@@ -46,7 +47,6 @@ DEFAULT_CAMERAS = "overhead"
 DEFAULT_RENDER_SIZE = 128
 DEFAULT_EPISODE_LENGTH = 400  # LeRobot's aloha default; the experts finish within about 160 (cube) steps
 INSTRUCTION_SPLITS = ("train", "heldout")
-
 
 
 @dataclass(frozen=True)
@@ -169,12 +169,11 @@ class AwmAlohaEnv(EnvConfig):
             raise ValueError(
                 f"instruction_split: expected one of {INSTRUCTION_SPLITS}, got {self.instruction_split!r}"
             )
-        for env_key, (policy_key, shape) in observation_layout(
-            parse_cameras(self.cameras), self.render_size
-        ).items():
-            kind = FeatureType.VISUAL if env_key.startswith("pixels/") else FeatureType.STATE
-            self.features[env_key] = PolicyFeature(type=kind, shape=shape)
-            self.features_map[env_key] = policy_key
+        add_layout_features(
+            self.features,
+            self.features_map,
+            observation_layout(parse_cameras(self.cameras), self.render_size),
+        )
 
     @property
     def gym_kwargs(self) -> dict:
@@ -198,6 +197,7 @@ def create_aloha_envs(
 ) -> dict[str, dict[int, Any]]:
     """{task name: {0: vector env of n_envs}}: lerobot-eval reports each task's success under its name."""
     from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
+
     from lerobot_awm.envs.aloha_env import AlohaSuiteEnv
 
     if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs <= 0:

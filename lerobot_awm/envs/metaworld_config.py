@@ -24,6 +24,7 @@ from lerobot_awm.envs.metaworld_tasks import (
     parse_cameras,
     resolve_tasks,
 )
+from lerobot_awm.envs.suites import add_layout_features
 
 
 @EnvConfig.register_subclass("awm_metaworld")
@@ -56,12 +57,11 @@ class AwmMetaWorldEnv(EnvConfig):
             raise ValueError(
                 f"instruction_split: expected one of {INSTRUCTION_SPLITS}, got {self.instruction_split!r}"
             )
-        for env_key, (policy_key, shape) in observation_layout(
-            parse_cameras(self.cameras), self.render_size
-        ).items():
-            kind = FeatureType.VISUAL if env_key.startswith("pixels/") else FeatureType.STATE
-            self.features[env_key] = PolicyFeature(type=kind, shape=shape)
-            self.features_map[env_key] = policy_key
+        add_layout_features(
+            self.features,
+            self.features_map,
+            observation_layout(parse_cameras(self.cameras), self.render_size),
+        )
 
     @property
     def gym_kwargs(self) -> dict:

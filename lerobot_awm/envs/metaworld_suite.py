@@ -45,7 +45,8 @@ from lerobot_awm.envs.metaworld_tasks import (
     resolve_tasks,
     sim_seed,
 )
-from lerobot_awm.objects import OBJECT_VOCABULARY, POSE_DIM
+from lerobot_awm.envs.suites import observation_space
+from lerobot_awm.objects import POSE_DIM
 
 CAMERA_VIEWS: dict[str, FreeCamera] = {
     # From the robot's front-right, above the table: every task's objects and goal markers are in view.
@@ -127,7 +128,7 @@ class MetaWorldLangEnv(gym.Env):
         self.task_description = self._instructions[0]  # redrawn at every reset
 
         self._layout = observation_layout(self.cameras, self.render_size)
-        self.observation_space = self._make_observation_space()
+        self.observation_space = observation_space(self._layout)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float32)
 
         # Built on first reset, so that vector-env workers each create their own GL context.
@@ -137,18 +138,6 @@ class MetaWorldLangEnv(gym.Env):
         self._steps = 0
         self._last_obs: dict[str, Any] | None = None
 
-    def _make_observation_space(self) -> spaces.Dict:
-        pixels, rest = {}, {}
-        for env_key, (_, shape) in self._layout.items():
-            if env_key.startswith("pixels/"):
-                pixels[env_key.removeprefix("pixels/")] = spaces.Box(0, 255, shape=shape, dtype=np.uint8)
-            elif env_key == "objects.class_id":
-                rest[env_key] = spaces.Box(-1, len(OBJECT_VOCABULARY) - 1, shape=shape, dtype=np.float32)
-            elif env_key == "objects.present" or env_key.startswith("objects.box."):
-                rest[env_key] = spaces.Box(0.0, 1.0, shape=shape, dtype=np.float32)
-            else:
-                rest[env_key] = spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
-        return spaces.Dict({"pixels": spaces.Dict(pixels), **rest})
 
     # ---- simulator ---------------------------------------------------------------------------------------
 

@@ -40,9 +40,18 @@ import importlib
 from typing import Any, Protocol
 
 import numpy as np
+from gymnasium import spaces
+from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE, OBS_STR
 
-from lerobot_awm.objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, POSE_DIM, box_key
+from lerobot_awm.objects import (
+    OBJECT_VOCABULARY,
+    OBJECTS_CLASS_ID,
+    OBJECTS_POSE,
+    OBJECTS_PRESENT,
+    POSE_DIM,
+    box_key,
+)
 
 # Suite name -> module exposing SUITE. Imported lazily: registering env types must not import simulators.
 SUITE_MODULES: dict[str, str] = {
@@ -72,13 +81,19 @@ def sim_seed(seed: int, seed_split: str) -> int:
     if not _is_int(seed):
         raise TypeError(f"seed: expected an int, got {type(seed).__name__}")
     if not 0 <= seed < SEEDS_PER_SPLIT:
-        raise ValueError(f"seed: must be in [0, {SEEDS_PER_SPLIT}) so that seed splits never overlap, got {seed}")
+        raise ValueError(
+            f"seed: must be in [0, {SEEDS_PER_SPLIT}) so that seed splits never overlap, got {seed}"
+        )
     return SEED_OFFSETS[seed_split] + int(seed)
 
 
 def parse_cameras(cameras: str | tuple[str, ...] | list[str], known: tuple[str, ...]) -> tuple[str, ...]:
     """Comma-separated (or listed) camera names, distinct and among the suite's `known` cameras."""
-    cams = tuple(c.strip() for c in cameras.split(",") if c.strip()) if isinstance(cameras, str) else tuple(cameras)
+    cams = (
+        tuple(c.strip() for c in cameras.split(",") if c.strip())
+        if isinstance(cameras, str)
+        else tuple(cameras)
+    )
     if not cams or len(set(cams)) != len(cams) or any(c not in known for c in cams):
         raise ValueError(f"cameras: expected distinct names from {known} (comma-separated), got {cameras!r}")
     return cams
@@ -93,12 +108,15 @@ def check_render_size(render_size: int) -> int:
 
 def check_episode_length(episode_length: int) -> int:
     if not _is_int(episode_length) or not 1 <= episode_length <= MAX_EPISODE_LENGTH:
-        raise ValueError(f"episode_length: expected an int in [1, {MAX_EPISODE_LENGTH}], got {episode_length!r}")
+        raise ValueError(
+            f"episode_length: expected an int in [1, {MAX_EPISODE_LENGTH}], got {episode_length!r}"
+        )
     return int(episode_length)
 
 
-def observation_layout(cameras: tuple[str, ...], render_size: int, state_dim: int,
-                       num_slots: int) -> dict[str, tuple[str, tuple[int, ...]]]:
+def observation_layout(
+    cameras: tuple[str, ...], render_size: int, state_dim: int, num_slots: int
+) -> dict[str, tuple[str, tuple[int, ...]]]:
     """Env observation key (`pixels/<cam>` for images) -> (policy key, shape); env and EnvConfig use it."""
     layout: dict[str, tuple[str, tuple[int, ...]]] = {
         f"pixels/{cam}": (f"observation.images.{cam}", (render_size, render_size, 3)) for cam in cameras
@@ -110,6 +128,33 @@ def observation_layout(cameras: tuple[str, ...], render_size: int, state_dim: in
     for cam in cameras:
         layout[f"objects.box.{cam}"] = (box_key(cam), (num_slots, 4))
     return layout
+
+
+def observation_space(layout: dict[str, tuple[str, tuple[int, ...]]]) -> spaces.Dict:
+    """The env's gymnasium observation space for an `observation_layout`."""
+    pixels, rest = {}, {}
+    for env_key, (_, shape) in layout.items():
+        if env_key.startswith("pixels/"):
+            pixels[env_key.removeprefix("pixels/")] = spaces.Box(0, 255, shape=shape, dtype=np.uint8)
+        elif env_key == "objects.class_id":
+            rest[env_key] = spaces.Box(-1, len(OBJECT_VOCABULARY) - 1, shape=shape, dtype=np.float32)
+        elif env_key == "objects.present" or env_key.startswith("objects.box."):
+            rest[env_key] = spaces.Box(0.0, 1.0, shape=shape, dtype=np.float32)
+        else:
+            rest[env_key] = spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
+    return spaces.Dict({"pixels": spaces.Dict(pixels), **rest})
+
+
+def add_layout_features(
+    features: dict[str, PolicyFeature],
+    features_map: dict[str, str],
+    layout: dict[str, tuple[str, tuple[int, ...]]],
+) -> None:
+    """Fill an EnvConfig's `features` / `features_map` from an `observation_layout`, in place."""
+    for env_key, (policy_key, shape) in layout.items():
+        kind = FeatureType.VISUAL if env_key.startswith("pixels/") else FeatureType.STATE
+        features[env_key] = PolicyFeature(type=kind, shape=shape)
+        features_map[env_key] = policy_key
 
 
 class Expert(Protocol):
