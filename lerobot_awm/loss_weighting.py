@@ -24,6 +24,16 @@ from .mgda import min_norm_weights
 LOSS_WEIGHTINGS = ("fixed", "mgda", "mgda_ub")
 
 
+def loss_gradients(losses: dict[str, Tensor], wrt: list[Tensor]) -> list[Tensor]:
+    """One flattened gradient of each loss with respect to `wrt` (zeros where a loss does not reach a tensor),
+    keeping the graph for the weighted backward that follows."""
+    grads = []
+    for loss in losses.values():
+        parts = torch.autograd.grad(loss, wrt, retain_graph=True, allow_unused=True)
+        grads.append(torch.cat([(g if g is not None else torch.zeros_like(w)).flatten() for g, w in zip(parts, wrt, strict=True)]))
+    return grads
+
+
 def combine_losses(losses: dict[str, Tensor], mode: str, fixed_weights: dict[str, float], *,
                    shared_parameters: list[torch.nn.Parameter] | None = None, shared_representation: Tensor | None = None,
                    normalize: str = "none") -> tuple[Tensor, dict[str, float]]:
@@ -42,10 +52,7 @@ def combine_losses(losses: dict[str, Tensor], mode: str, fixed_weights: dict[str
             wrt = [shared_representation]
         else:
             raise ValueError(f"loss_weighting: unknown mode {mode!r}; expected one of {LOSS_WEIGHTINGS}.")
-        grads = []
-        for name in names:
-            parts = torch.autograd.grad(losses[name], wrt, retain_graph=True, allow_unused=True)
-            grads.append(torch.cat([(g if g is not None else torch.zeros_like(w)).flatten() for g, w in zip(parts, wrt, strict=True)]))
+        grads = loss_gradients(losses, wrt)
         lam = min_norm_weights(grads, normalize=normalize, losses=[losses[n].detach() for n in names])
         weights = {name: len(names) * float(lam[i]) for i, name in enumerate(names)}
     total = sum(weights[name] * losses[name] for name in names)

@@ -20,7 +20,7 @@ from .checkpoint_compat import add_digest, check_config_file, load_verified_stat
 from .configuration_awm_vla import AWMVLAConfig, camera_name
 from .dit import FlowMatchingDiT
 from .language import InstructionEmbedder
-from .loss_weighting import combine_losses
+from .loss_weighting import combine_losses, loss_gradients
 from .mgda import min_norm_weights
 from .object_alignment import (
     FixedObjectEmbedding,
@@ -286,11 +286,7 @@ class AWMVLAPolicy(PreTrainedPolicy):
         cfg = self.config
         names = list(losses)
         wrt = [p for p in self._shared_parameters() if p.requires_grad] if cfg.loss_weighting == "mgda" else [readout]
-        local = []
-        for name in names:
-            parts = torch.autograd.grad(losses[name], wrt, retain_graph=True, allow_unused=True)
-            local.append(torch.cat([(g if g is not None else torch.zeros_like(w)).flatten() for g, w in zip(parts, wrt, strict=True)]))
-        local_grads = torch.stack(local)  # (n_losses, N)
+        local_grads = torch.stack(loss_gradients(losses, wrt))  # (n_losses, N)
         world = dist.get_world_size()
         if cfg.loss_weighting == "mgda":
             dist.all_reduce(local_grads)
