@@ -99,10 +99,13 @@ def train_step_fn(policy: AWMVLAPolicy, batch: dict):
     return step
 
 
-def infer_fn(policy: AWMVLAPolicy, batch: dict, rationales: bool):
+def infer_fn(policy: AWMVLAPolicy, batch: dict, rationales: bool, read: bool = False):
+    """One chunk; with `read`, the rationale is also decoded into words (what --policy.rationale_dir does)."""
     def run():
         policy.config.rationales = rationales
         policy.predict_action_chunk(batch)
+        if read:
+            assert policy.last_rationale is not None
 
     policy.eval()
     return run
@@ -113,10 +116,12 @@ def interleaved_medians(fns: dict, repeats: int, warmup: int = 3) -> dict[str, f
         for _ in range(warmup):
             fn()
     samples: dict[str, list[float]] = {name: [] for name in fns}
-    for _ in range(repeats):
-        for name, fn in fns.items():
+    names = list(fns)
+    for repeat in range(repeats):
+        # Each round starts at another variant: the first after a switch of model runs with cold caches.
+        for name in names[repeat % len(names):] + names[: repeat % len(names)]:
             start = time.perf_counter()
-            fn()
+            fns[name]()
             samples[name].append(time.perf_counter() - start)
     return {name: statistics.median(values) for name, values in samples.items()}
 
@@ -148,6 +153,7 @@ def main() -> None:
 
     print("\n# predict_action_chunk latency, batch 1")
     latency = interleaved_medians({
+        "full, rationales read": infer_fn(full, batch_for(full, 1, args.image, False), True, read=True),
         "full, rationales on": infer_fn(full, batch_for(full, 1, args.image, False), True),
         "full, rationales off": infer_fn(full, batch_for(full, 1, args.image, False), False),
         "policy_only": infer_fn(policy_only, batch_for(policy_only, 1, args.image, False), False),
@@ -157,6 +163,8 @@ def main() -> None:
     for name, value in latency.items():
         print(f"{name:22s} {value * 1e3:8.2f} ms")
     print(f"rationales on / off          : {latency['full, rationales on'] / latency['full, rationales off']:.3f}x  (goal <= 1.02x)")
+    print(f"rationales read / off        : {latency['full, rationales read'] / latency['full, rationales off']:.3f}x  "
+          "(decoded into words every chunk, as with --policy.rationale_dir)")
     print(f"full (rationales on) / policy_only: {latency['full, rationales on'] / latency['policy_only']:.3f}x  (goal <= 1.02x)")
     print(f"policy_only / no_tokens      : {latency['policy_only'] / latency['no_tokens']:.3f}x  (cost of carrying M future tokens)")
 

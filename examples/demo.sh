@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The main job on a small built-in default: record a Meta-World dataset with the scripted expert,
 # train awm_vla on it with lerobot-train, evaluate with lerobot-eval on unseen scenes and held-out
-# phrasings (rationales written next to eval_info.json), then check and draw the rationales.
+# phrasings (rationales written next to eval_info.json), check and draw the rationales, and measure how much
+# of the future the world model predicts on held-out expert episodes.
 # Knobs (environment variables): TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, SIZE, OUT.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,30 +16,31 @@ SIZE="${SIZE:-96}"
 OUT="${OUT:-outputs/demo}"
 PY=.venv/bin/python
 DATA="$OUT/data_${TASK}_${EPISODES}_${SIZE}px"
+HELDOUT="$OUT/heldout_${TASK}_10_${SIZE}px"  # 10 expert episodes from training seeds 1000+ (never trained on)
 
 if [ ! -f "$DATA/meta/info.json" ]; then
-    echo "== 1/5 recording $EPISODES expert episodes of $TASK into $DATA"
+    echo "== 1/6 recording $EPISODES expert episodes of $TASK into $DATA"
     $PY -m lerobot_awm.envs.recording --suite "metaworld:$TASK" --episodes-per-task "$EPISODES" \
         --root "$DATA" --repo-id "local/awm_demo_$TASK" --render-size "$SIZE"
 else
-    echo "== 1/5 reusing the dataset in $DATA"
+    echo "== 1/6 reusing the dataset in $DATA"
 fi
 
-echo "== 2/5 lerobot-train --policy.type=awm_vla ($STEPS steps, batch $BATCH)"
+echo "== 2/6 lerobot-train --policy.type=awm_vla ($STEPS steps, batch $BATCH)"
 rm -rf "$OUT/train"
 .venv/bin/lerobot-train --policy.type=awm_vla --policy.device=cpu --policy.push_to_hub=false \
     --dataset.repo_id="local/awm_demo_$TASK" --dataset.root="$DATA" --output_dir="$OUT/train" \
     --steps="$STEPS" --batch_size="$BATCH" --num_workers=2 --save_freq="$STEPS" --log_freq=50 \
     --wandb.enable=false --seed=0
 
-echo "== 3/5 lerobot-eval on $EVAL_EPISODES unseen scenes with held-out phrasings"
+echo "== 3/6 lerobot-eval on $EVAL_EPISODES unseen scenes with held-out phrasings"
 rm -rf "$OUT/eval"
 .venv/bin/lerobot-eval --policy.path="$OUT/train/checkpoints/last/pretrained_model" --policy.device=cpu \
     --env.type=awm_metaworld --env.task="$TASK" --env.instruction_split=heldout --env.render_size="$SIZE" \
     --policy.rationale_dir="$OUT/eval/rationales" \
     --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=1 --eval.use_async_envs=false --output_dir="$OUT/eval"
 
-echo "== 4/5 result"
+echo "== 4/6 result"
 $PY - "$OUT/eval/eval_info.json" <<'PYEOF'
 import json, sys
 info = json.load(open(sys.argv[1]))
@@ -47,7 +49,7 @@ print(f"success {overall['pc_success']:.1f}% over {overall['n_episodes']} episod
 PYEOF
 ls "$OUT/eval/rationales" | head -3
 
-echo "== 5/5 rationales checked against the real future, drawn on rollout frames"
+echo "== 5/6 rationales checked against the real future, drawn on rollout frames"
 rm -rf "$OUT/explain"
 $PY -m lerobot_awm.explain --policy-path "$OUT/train/checkpoints/last/pretrained_model" \
     --suite "metaworld:$TASK" --episodes 2 --out "$OUT/explain"
@@ -58,3 +60,11 @@ for chunk in chunks[:4]:
     print(f"step {chunk['step']:3d}: {chunk['rationale']['sentence']}")
 PYEOF
 echo "drawn rationales: $OUT/explain/rationale_000.png"
+
+echo "== 6/6 the world model against the real future of held-out expert episodes"
+if [ ! -f "$HELDOUT/meta/info.json" ]; then
+    $PY -m lerobot_awm.envs.recording --suite "metaworld:$TASK" --episodes-per-task 10 --seed 1000 \
+        --root "$HELDOUT" --repo-id "local/awm_heldout_$TASK" --render-size "$SIZE"
+fi
+$PY -m lerobot_awm.diagnose --policy-path "$OUT/train/checkpoints/last/pretrained_model" \
+    --dataset-root "$HELDOUT" --frames 512 --out "$OUT/diagnose.json"

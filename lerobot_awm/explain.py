@@ -6,7 +6,8 @@
 Runs closed-loop episodes on evaluation seeds with held-out phrasings (never seen in training). At every new
 action chunk it records the rationale and the true object poses, and H = future_offset steps later the poses
 the objects really reached. Automatic metrics, in place of the paper's human raters:
-  - moving-object accuracy: per present object, "moves" in the rationale vs moved more than the threshold;
+  - moving-object accuracy: per present object, "moves" in the rationale vs moved more than the threshold
+    (next to the accuracy of always giving the more frequent answer);
   - direction cosine: predicted vs real displacement, over objects that really moved;
   - destination error: distance between the predicted and the real position H steps ahead;
   - faithfulness (Meta-World, whose action[:3] moves the gripper): the future tokens are perturbed with
@@ -76,9 +77,10 @@ def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode
     threshold = policy.config.rationale_move_threshold
     cameras = [camera_name(k) for k in policy.box_cameras]
     generator = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)  # the flow-matching noise: reruns give the same rollouts
     out.mkdir(parents=True, exist_ok=True)
 
-    moved_correct, moved_total, direction_cosines, destination_errors, faithfulness = 0, 0, [], [], []
+    moved_correct, moved_total, really_moved, direction_cosines, destination_errors, faithfulness = 0, 0, 0, [], [], []
     successes = []
     for episode in range(episodes):
         task = tasks[episode % len(tasks)]
@@ -124,6 +126,7 @@ def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode
                 really_moves = float(np.linalg.norm(real)) > threshold
                 moved_correct += int(obj["moves"] == really_moves)
                 moved_total += 1
+                really_moved += int(really_moves)
                 destination_errors.append(float(np.linalg.norm(np.asarray(obj["position_future"]) - future[k])))
                 if really_moves:
                     predicted = np.subtract(obj["position_future"], obj["position_now"])
@@ -140,6 +143,7 @@ def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode
     metrics = {
         "policy": str(policy_path), "suite": suite_spec, "episodes": episodes, "success_rate": float(np.mean(successes)),
         "moving_object_accuracy": moved_correct / max(moved_total, 1), "objects_scored": moved_total,
+        "moving_object_majority_baseline": max(really_moved, moved_total - really_moved) / max(moved_total, 1),
         "direction_cosine": float(np.mean(direction_cosines)) if direction_cosines else None,
         "moving_objects_scored": len(direction_cosines),
         "destination_error_m": float(np.mean(destination_errors)) if destination_errors else None,
@@ -158,7 +162,8 @@ def main() -> None:
     parser.add_argument("--episode-length", type=int, default=None)
     parser.add_argument("--perturbation", type=float, default=0.5, help="std of the noise added to the future tokens")
     parser.add_argument("--draws", type=int, default=4, help="perturbations per chunk for faithfulness (0: skip)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=1000,
+                        help="first evaluation seed (lerobot-eval's default --seed is 1000: the same scenes)")
     parser.add_argument("--out", type=Path, default=Path("outputs/explain"))
     args = parser.parse_args()
     metrics = explain(args.policy_path, args.suite, args.episodes, args.out, args.episode_length,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import math
 from collections import deque
 
 import torch
@@ -15,14 +16,16 @@ from lerobot.policies.common.flow_matching import euler_integrate, sample_noise,
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from .alignment import FutureProjector, ema_update, masked_cosine_alignment, pool_targets
+from .alignment import FutureProjector, TargetCentering, ema_update, masked_cosine_alignment, pool_targets, target_spread
 from .checkpoint_compat import add_digest, check_config_file, load_verified_state_dict
 from .configuration_awm_vla import AWMVLAConfig, camera_name
 from .dit import FlowMatchingDiT
+from .distributed import world_size as _world_size
 from .language import InstructionEmbedder
 from .loss_weighting import combine_losses, loss_gradients
 from .mgda import min_norm_weights
 from .object_alignment import (
+    IDENTITY_SHARE,
     FixedObjectEmbedding,
     ObjectDecoder,
     ObjectReadout,
@@ -90,15 +93,18 @@ class AWMVLAPolicy(PreTrainedPolicy):
         )
         if config.global_alignment:
             self.future_projector = FutureProjector(config.hidden_dim, config.hidden_dim)
+            self.target_centering = TargetCentering((config.num_future_tokens, config.hidden_dim))
         if config.global_alignment or (config.object_alignment and config.object_target_source == "pixels"):
             # EMA target g: starts as a copy of the online encoder, never receives gradients.
             self.target_encoder = copy.deepcopy(self.vl_encoder).requires_grad_(False)
         if config.object_alignment:
             self.box_cameras = config.box_camera_keys()
             self.object_embedding = FixedObjectEmbedding(config.hidden_dim)
+            if config.object_target_source == "pixels":
+                self.object_centering = TargetCentering((config.num_objects, config.hidden_dim))
             self.object_decoder = ObjectDecoder(config.num_future_tokens, config.num_objects, config.hidden_dim, config.hidden_dim)
             self.object_readout = ObjectReadout(config.hidden_dim, len(self.box_cameras))
-        self._pending_rationale: tuple[dict, dict] | None = None
+        self._last_future_activations: Tensor | None = None
         self._last_rationale: list[dict] | None = None
         self._rationale_log = RationaleLog(config.rationale_dir) if config.rationale_dir else None
         self.reset()
@@ -123,18 +129,32 @@ class AWMVLAPolicy(PreTrainedPolicy):
         return bool(self.config.object_alignment and self.config.rationales)
 
     @property
+    def last_future_activations(self) -> Tensor | None:
+        """Future-token activations (B, M, D) at the alignment layer in the last Euler step of the last chunk."""
+        return self._last_future_activations
+
+    @property
     def last_rationale(self) -> list[dict] | None:
         """One rationale per batch element for the last predicted chunk (None before any, or when off).
 
-        Decoded into words on first access, so that inference pays only for Psi and the readout head.
+        Decoded on first access (Psi, the readout head, then words), so that `select_action` only keeps the
+        future-token activations of its last Euler step: rationales nobody reads cost nothing.
         """
-        if self._pending_rationale is not None:
-            now, future = self._pending_rationale
+        if self._last_rationale is None and self.explains and self._last_future_activations is not None:
+            now, future = self.decode_objects(self._last_future_activations)
             self._last_rationale = decode_rationales(
-                now, future, [camera_name(k) for k in self.box_cameras], self.config.rationale_move_threshold
+                now, future, [camera_name(key) for key in self.box_cameras], self.config.rationale_move_threshold
             )
-            self._pending_rationale = None
         return self._last_rationale
+
+    @torch.no_grad()
+    def decode_objects(self, future_activations: Tensor) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        """Psi and the readout head: (B, M, D) -> readouts of the current and of the future frame's K objects."""
+        now, future = self.object_decoder(future_activations)  # (B, K, D) each
+        readouts = self.object_readout(torch.cat([now, future], dim=1))  # one pass over the 2K slots
+        k = now.shape[1]
+        return ({name: value[:, :k].cpu() for name, value in readouts.items()},
+                {name: value[:, k:].cpu() for name, value in readouts.items()})
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -168,16 +188,11 @@ class AWMVLAPolicy(PreTrainedPolicy):
             return v
 
         actions = euler_integrate(velocity, noise.to(state.device), self.config.num_inference_steps)
-        if self.explains:
-            # The last Euler step's future tokens, decoded into per-object readouts; words come on first access.
-            now, future = self.object_decoder(readouts[-1][:, self.action_head.future_slice])
-            self._pending_rationale = (
-                {k: v.detach().cpu() for k, v in self.object_readout(now).items()},
-                {k: v.detach().cpu() for k, v in self.object_readout(future).items()},
-            )
-            self._last_rationale = None
-            if self._rationale_log is not None:
-                self._rationale_log.append(self.last_rationale)
+        # The last Euler step's future-token activations (B, M, D); last_rationale decodes them when read.
+        self._last_future_activations = readouts[-1][:, self.action_head.future_slice]
+        self._last_rationale = None
+        if self.explains and self._rationale_log is not None:
+            self._rationale_log.append(self.last_rationale)
         return actions
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
@@ -227,9 +242,12 @@ class AWMVLAPolicy(PreTrainedPolicy):
                 target, target_tokens = self.target_encoder(future_images, language, language_mask, return_camera_tokens=True)
         if cfg.global_alignment:
             predicted = self.future_projector(future_activations)  # (B, M, D)
-            losses["align"], mean_cosine = masked_cosine_alignment(predicted, pool_targets(target, cfg.num_future_tokens), future[1])
+            target = pool_targets(target, cfg.num_future_tokens)  # (B, M, D)
+            losses["align"], mean_cosine = masked_cosine_alignment(predicted, self.target_centering(target, future[1]), future[1])
             info.update(align_cosine=mean_cosine.item(), align_valid_fraction=future[1].float().mean().item())
             has_targets["align"] = bool(future[1].any())
+            if has_targets["align"]:  # logged only when defined, so LeRobot's running averages stay finite
+                info["align_target_spread"] = target_spread(target, future[1][:, None].expand(target.shape[:2]))
 
         extra = torch.zeros((), device=state.device)
         if cfg.object_alignment:
@@ -341,12 +359,15 @@ class AWMVLAPolicy(PreTrainedPolicy):
         else:
             with torch.no_grad():
                 _, current_camera_tokens = self.target_encoder(images, language, language_mask, return_camera_tokens=True)
-            per_frame = []
+            pooled_frames = []
             for frame, tokens in enumerate((current_camera_tokens, future_camera_tokens)):
-                pooled, seen = self._pool_objects(tokens, [b[:, frame] for b in boxes])
-                per_frame.append(pooled + self.object_embedding.identity_embedding(class_id[:, frame]))
+                pooled, seen = self._pool_objects(tokens, [b[:, frame] for b in boxes])  # (B, K, D), (B, K)
+                pooled_frames.append(pooled)
                 valid[:, frame] &= seen
-            targets = torch.stack(per_frame, dim=1)  # (B, 2, K, D)
+            pooled = self.object_centering(torch.stack(pooled_frames, dim=1).flatten(0, 1), valid.flatten(0, 1))  # (2B, K, D)
+            # Unit pooled part plus identity vector, weighted as in the state embedding.
+            targets = math.sqrt(1 - IDENTITY_SHARE) * F.normalize(pooled.unflatten(0, (-1, 2)), dim=-1) \
+                + math.sqrt(IDENTITY_SHARE) * self.object_embedding.identity_embedding(class_id)  # (B, 2, K, D)
 
         predicted_now, predicted_future = self.object_decoder(future_activations)  # (B, K, D) each
         predicted = torch.stack([predicted_now, predicted_future], dim=1)  # (B, 2, K, D)
@@ -359,10 +380,17 @@ class AWMVLAPolicy(PreTrainedPolicy):
         else:
             centers = pose.new_zeros((*pose.shape[:3], 0, 2))
             visible = torch.zeros(centers.shape[:-1], dtype=torch.bool, device=pose.device)
-        loss_readout = readout_loss(self.object_readout, targets.flatten(1, 2), pose.flatten(1, 2), class_id.flatten(1, 2),
-                                    centers.flatten(1, 2), visible.flatten(1, 2), valid.flatten(1, 2))
+        # The readout learns to read both the targets and Psi's (detached) predictions of them, so that it is
+        # calibrated on what it reads at inference; no gradient reaches Psi or the policy through it.
+        loss_readout = sum(
+            readout_loss(self.object_readout, embeddings.flatten(1, 2), pose.flatten(1, 2), class_id.flatten(1, 2),
+                         centers.flatten(1, 2), visible.flatten(1, 2), valid.flatten(1, 2))
+            for embeddings in (targets, predicted)
+        ) / 2
         info = {"obj_cosine": mean_cosine.item(), "loss_readout": loss_readout.item(),
                 "obj_valid_fraction": valid.float().mean().item()}
+        if bool(valid.any()):
+            info["obj_target_spread"] = target_spread(targets.flatten(0, 1), valid.flatten(0, 1))
         return loss_obj, loss_readout, info
 
     def _pool_objects(self, camera_tokens: Tensor, boxes: list[Tensor]) -> tuple[Tensor, Tensor]:
@@ -524,6 +552,3 @@ def _checkpoint_config_file(name_or_path, kwargs: dict):
     except Exception:  # noqa: BLE001  (offline, unknown repo, ...: the regular loader raises the real error)
         return None
 
-
-def _world_size() -> int:
-    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1

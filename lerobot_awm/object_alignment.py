@@ -2,10 +2,10 @@
 
 Per-object annotations (lerobot_awm/objects.py) are alignment targets only. The object embeddings o^k
 are produced without gradient, so the alignment cannot collapse them:
-  - `state` source: a fixed random feature map of the object's pose (Fourier features of its position,
-    its quaternion) plus a fixed identity embedding of its class.
+  - `state` source: fixed random Fourier features of the object's pose plus a fixed identity vector of its
+    class (FixedObjectEmbedding), built so that their cosine measures how close two poses are.
   - `pixels` source: the EMA target's camera tokens averaged inside the object's box in each camera,
-    plus the same identity embedding.
+    centred with a running mean per slot (alignment.TargetCentering), plus the same identity vector.
 Psi decodes the future-token activations into 2K per-object embeddings: K for the current frame and K for
 the frame H steps ahead, so that a rationale can say how each object moves between the two.
 """
@@ -20,31 +20,48 @@ from torch import Tensor, nn
 
 from .objects import OBJECT_VOCABULARY, POSE_DIM
 
-POSITION_FREQUENCIES = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)  # cycles per metre
+# Half the pose features per scale: the fine one tells close poses apart, the coarse one keeps the embedding
+# smooth enough for the small readout head to decode a position from it.
+POSITION_BANDWIDTHS = (0.05, 0.25)  # m
+ROTATION_BANDWIDTHS = (0.5, 1.5)  # in rotation-matrix columns (0.5 is about 20 degrees about one axis)
+IDENTITY_SHARE = 0.25  # part of the cosine between two embeddings that comes from the object's class
+
+
+def quaternion_to_rotation_columns(quaternion: Tensor) -> Tensor:
+    """First two columns of the rotation matrix of a (..., 4) wxyz quaternion, (..., 6): q and -q agree."""
+    w, x, y, z = F.normalize(quaternion, dim=-1).unbind(-1)
+    first = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], dim=-1)
+    second = torch.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], dim=-1)
+    return torch.cat([first, second], dim=-1)
 
 
 class FixedObjectEmbedding(nn.Module):
-    """Deterministic, untrained map from (pose, class) to an embedding; its weights are buffers."""
+    """Deterministic, untrained map from (pose, class) to a unit embedding; its weights are buffers.
+
+    Random Fourier features of the pose, so that the cosine between two embeddings of one object is a Gaussian
+    kernel of their distance (the mean of one kernel per scale in POSITION_BANDWIDTHS / ROTATION_BANDWIDTHS),
+    plus a unit identity vector per class: cos = IDENTITY_SHARE * [same class] + (1 - IDENTITY_SHARE) * kernel.
+    Predicting one mean embedding for every sample therefore scores low, and a high cosine means the pose was
+    predicted to within about a bandwidth.
+    """
 
     def __init__(self, dim: int, seed: int = 0):
         super().__init__()
         g = torch.Generator().manual_seed(seed)
-        in_dim = 3 * 2 * len(POSITION_FREQUENCIES) + 4
-        self.register_buffer("frequencies", torch.tensor(POSITION_FREQUENCIES) * 2 * math.pi)
-        self.register_buffer("w_pose", torch.randn(in_dim, dim, generator=g) / math.sqrt(in_dim))
-        self.register_buffer("w_out", torch.randn(dim, dim, generator=g) / math.sqrt(dim))
-        self.register_buffer("identity", torch.randn(len(OBJECT_VOCABULARY), dim, generator=g))
+        scales = [torch.tensor([1 / p] * 3 + [1 / r] * 6) for p, r in zip(POSITION_BANDWIDTHS, ROTATION_BANDWIDTHS, strict=True)]
+        per_feature = torch.stack([scales[i * len(scales) // dim] for i in range(dim)], dim=1)  # (9, D)
+        self.register_buffer("frequencies", torch.randn(9, dim, generator=g) * per_feature)  # (9, D)
+        self.register_buffer("phases", torch.rand(dim, generator=g) * 2 * math.pi)  # (D,)
+        self.register_buffer("identity", F.normalize(torch.randn(len(OBJECT_VOCABULARY), dim, generator=g), dim=-1))
 
     def identity_embedding(self, class_id: Tensor) -> Tensor:  # (..., K) -> (..., K, D)
         return self.identity[class_id.long().clamp(0, len(OBJECT_VOCABULARY) - 1)]
 
     def forward(self, pose: Tensor, class_id: Tensor) -> Tensor:
-        """pose: (..., K, 7); class_id: (..., K). Returns (..., K, D)."""
-        angles = pose[..., :3, None] * self.frequencies  # (..., K, 3, F)
-        fourier = torch.cat([angles.sin(), angles.cos()], dim=-1).flatten(-2)  # (..., K, 6F)
-        features = torch.cat([fourier, pose[..., 3:POSE_DIM]], dim=-1)
-        pose_embedding = F.gelu(features @ self.w_pose) @ self.w_out
-        return pose_embedding + self.identity_embedding(class_id)
+        """pose: (..., K, 7) position xyz and wxyz quaternion; class_id: (..., K). Returns (..., K, D)."""
+        features = torch.cat([pose[..., :3], quaternion_to_rotation_columns(pose[..., 3:POSE_DIM])], dim=-1)  # (..., K, 9)
+        fourier = torch.cos(features @ self.frequencies + self.phases) * math.sqrt(2.0 / self.phases.numel())
+        return math.sqrt(1 - IDENTITY_SHARE) * fourier + math.sqrt(IDENTITY_SHARE) * self.identity_embedding(class_id)
 
 
 def pool_tokens_in_boxes(tokens: Tensor, grid: tuple[int, int], boxes: Tensor) -> tuple[Tensor, Tensor]:
@@ -87,8 +104,9 @@ class ObjectDecoder(nn.Module):
 class ObjectReadout(nn.Module):
     """Maps an object embedding to interpretable quantities: world position, class, box centre per camera.
 
-    Trained on target-side embeddings (detached), then applied to Psi's predictions at inference, so a
-    rationale can be checked against the real future. Its input is L2-normalised because the alignment
+    Trained on target-side embeddings and on Psi's predictions of them (both detached: a probe, it changes
+    nothing upstream), then applied to Psi's predictions at inference, so a rationale can be checked against
+    the real future. Its input is L2-normalised because the alignment
     is a cosine: Psi matches the target's direction, not its norm.
     """
 
@@ -118,7 +136,7 @@ def masked_object_cosine(predicted: Tensor, target: Tensor, valid: Tensor) -> tu
 
 def readout_loss(readout: ObjectReadout, embeddings: Tensor, pose: Tensor, class_id: Tensor,
                  box_centers: Tensor, box_visible: Tensor, valid: Tensor) -> Tensor:
-    """Supervise the readout on detached target embeddings of valid objects.
+    """Supervise the readout on detached object embeddings (targets, or Psi's predictions) of valid objects.
 
     embeddings: (B, K, D); pose: (B, K, 7); class_id: (B, K); box_centers: (B, K, C, 2); box_visible: (B, K, C).
     """

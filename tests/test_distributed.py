@@ -245,7 +245,7 @@ def test_without_the_mgda_sync_processes_disagree(runs):
     assert any(w0 != w1 for w0, w1 in zip(rank0["weights"], rank1["weights"], strict=True))
     # ... and the trained parameters then miss single-process MGDA by far more than the tolerance above.
     single = runs[2]["mgda_ub"]["state"]
-    assert max((v - single[k]).abs().max().item() for k, v in rank0["state"].items()) > 10 * PARAM_ATOL
+    assert max((v - single[k]).abs().max().item() for k, v in rank0["state"].items() if v.is_floating_point()) > 10 * PARAM_ATOL
 
 
 def test_fsdp_wrap_units_are_declared_and_never_mix_frozen_and_trainable_weights():

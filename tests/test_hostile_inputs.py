@@ -199,7 +199,9 @@ def test_any_shapes_and_masks_give_finite_losses_that_ignore_masked_content(batc
     batch["action_is_pad"] = torch.tensor(action_pad)
     batch[PRESENT] = torch.tensor(present, dtype=torch.float32)
     batch["task"] = tasks
+    before = {k: v.clone() for k, v in model.state_dict().items()}  # the running target centres move in forward
     loss, info = seeded(model.forward, batch)
+    after = {k: v.clone() for k, v in model.state_dict().items()}
     assert torch.isfinite(loss)
     assert info["align_valid_fraction"] == pytest.approx(1 - sum(future_pad) / batch_size)
     any_object = any(any(p[0]) or (any(p[1]) and not f) for p, f in zip(present, future_pad, strict=True))
@@ -216,8 +218,11 @@ def test_any_shapes_and_masks_give_finite_losses_that_ignore_masked_content(batc
     absent = ~torch.tensor(present)
     poisoned[POSE][absent] = float("nan")
     poisoned[BOX_KEY][absent] = -float("inf")
+    model.load_state_dict(before)
     poisoned_loss, _ = seeded(model.forward, poisoned)
     assert poisoned_loss.item() == loss.item()
+    for key, value in model.state_dict().items():  # masked content does not reach the running centres either
+        assert torch.equal(value, after[key]), key
 
     actions = model.predict_action_chunk({k: (v[:, 0] if k in (IMAGE, STATE) else v) for k, v in batch.items()
                                           if k in (IMAGE, STATE, "task")})

@@ -36,3 +36,29 @@ def test_flow_matching_learns_a_deterministic_expert():
     sampled = policy.predict_action_chunk({IMAGE: image.expand(32, -1, -1, -1), "observation.state": state, "task": ["reach"] * 32})
     error = (sampled - expert_chunk(state, chunk)).abs().mean().item()
     assert error < 0.1, error
+
+
+def test_object_alignment_learns_each_samples_future_poses_beyond_the_slot_mean():
+    """Psi learns poses that differ per sample, beyond the slot mean (the collapse solution) that a broken path
+    would stay at. Learning is slow here (random images, noisy flow-matching inputs): the margins are modest."""
+    from lerobot_awm.alignment import target_spread
+    from policy_helpers import add_objects, tiny_object_policy, training_batch
+
+    policy = tiny_object_policy(global_alignment=False, loss_weighting="fixed", object_alignment_weight=1.0)
+    batch = add_objects(training_batch(policy.config, batch_size=16, seed=3), seed=3)
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=3e-3)
+    for _ in range(300):
+        loss, info = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    targets = policy.object_embedding(batch["observation.objects.pose"], batch["observation.objects.class_id"])
+    spread = target_spread(targets.flatten(0, 1), torch.ones(targets.shape[:-1], dtype=torch.bool).flatten(0, 1))
+    assert info["obj_cosine"] > spread + 0.05, (info["obj_cosine"], spread)
+    # The readout, trained alongside, reads the predictions back as positions better than the slot mean does.
+    policy.predict_action_chunk(batch)  # as at inference: the current frame only
+    _, future = policy.decode_objects(policy.last_future_activations)
+    real = batch["observation.objects.pose"][:, 1, :, :3]
+    error = (future["position"] - real).norm(dim=-1).mean()
+    slot_mean_error = (real - real.mean(0)).norm(dim=-1).mean()
+    assert error < 0.9 * slot_mean_error, (error, slot_mean_error)

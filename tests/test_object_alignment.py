@@ -155,3 +155,17 @@ def test_decoded_rationale_says_which_object_moves_where():
     assert confused["sentence"] == "the puck moves onto the goal"  # not "onto the puck": same class
     still = decode_rationales(now, now, ["image"], move_threshold=0.02)[0]
     assert still["sentence"] == "nothing moves" and not draw_rationale(frame, still, "image")[:50].any()
+
+
+def test_rationales_are_decoded_only_when_read(monkeypatch):
+    policy = tiny_object_policy()
+    calls = []
+    original = policy.object_decoder.forward
+    monkeypatch.setattr(policy.object_decoder, "forward", lambda x: calls.append(x.shape) or original(x))
+    batch = inference_batch(policy.config)
+    policy.predict_action_chunk(batch)
+    assert calls == [] and policy.last_future_activations.shape == (2, policy.config.num_future_tokens, 32)
+    first = policy.last_rationale
+    assert policy.last_rationale is first and len(calls) == 1  # decoded once, then cached
+    policy.predict_action_chunk(batch)
+    assert policy.last_rationale is not first and len(calls) == 2

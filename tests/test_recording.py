@@ -154,3 +154,43 @@ def test_bad_recording_arguments(tmp_path):
     with pytest.raises(ValueError, match="render_size"):
         recording.record(SUITE, ["reach"], 1, tmp_path / "b", "local/b", env_kwargs={"render_size": 4})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]
+
+
+def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(recorded, tmp_path):
+    import torch
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_awm import AWMVLAConfig, AWMVLAPolicy
+    from lerobot_awm.diagnose import diagnose
+
+    root, _ = recorded
+    ds = LeRobotDataset("local/mw_test", root=root)
+    features = dataset_to_policy_features(ds.meta.features)
+    outputs = {k: f for k, f in features.items() if k == ACTION}
+    inputs = {k: f for k, f in features.items() if k != ACTION}
+    torch.manual_seed(0)
+    config = AWMVLAConfig(
+        device="cpu", input_features=inputs, output_features=outputs, hidden_dim=32, num_heads=2, cnn_channels=(8, 16),
+        num_vl_queries=8, num_future_tokens=8, dit_layers=4, alignment_layer=3, chunk_size=4, n_action_steps=2,
+        future_offset=3, mlp_ratio=2.0,
+    )
+    policy = AWMVLAPolicy(config)
+    policy.train()
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=2)))
+    assert policy.config.object_alignment  # the recorded annotations turn it on
+    checkpoint = tmp_path / "ckpt"
+    policy.save_pretrained(checkpoint)
+    preprocessor, postprocessor = make_pre_post_processors(config, dataset_stats=ds.meta.stats)
+    preprocessor.save_pretrained(checkpoint)
+    postprocessor.save_pretrained(checkpoint)
+    del batch
+
+    report = diagnose(str(checkpoint), str(root), frames=24, batch_size=8, seed=0)
+    assert report["frames"] == 24 and report["objects_scored"] > 0
+    for key in ("align_cosine", "align_cosine_shuffled", "align_cosine_current_frame", "obj_cosine", "obj_cosine_shuffled"):
+        assert -1.0 <= report[key] <= 1.0, key
+    assert 0.5 <= report["moving_object_majority_baseline"] <= 1.0
+    assert 0.0 <= report["moving_object_accuracy"] <= 1.0
+    for key in ("position_error_now_m", "position_error_future_m", "position_error_future_slot_mean_m"):
+        assert 0.0 <= report[key] < 10.0, key
