@@ -1,54 +1,55 @@
 #!/usr/bin/env bash
-# LeRobot's own policies side by side with awm_vla: the same dataset, training steps, batch, seed, evaluation
-# seeds and held-out phrasings, through lerobot-train and lerobot-eval. Run `make demo` first (it records the
-# dataset and trains awm_vla), then:
+# awm_vla side by side with LeRobot's own policies: the same dataset, training steps, batch, training seeds,
+# evaluation scenes (lerobot-eval's seeds 1000+) and held-out phrasings, all through lerobot-train and
+# lerobot-eval (examples/common.sh). Run `make demo` first (it records the dataset), then:
 #
-#     bash benchmarks/compare_policies.sh            # POLICIES="act diffusion" by default
+#     SEEDS="0 1 2" EVAL_EPISODES=50 bash benchmarks/compare_policies.sh
 #
-# Knobs (environment variables, defaults as in examples/demo.sh): TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES,
-# SIZE, OUT, POLICIES. Baselines use the awm_vla chunk (16 predicted, 8 executed) and train from scratch
-# (no hub download of pretrained backbones here). Prints one line of success per policy.
+# Knobs (environment variables): POLICIES (default "awm_vla act"; also "awm_vla_policy_only", the same model
+# without any alignment (configs/policy_only.json), and "diffusion", whose default U-Net is slow on a CPU),
+# SEEDS (training seeds, default "0"), and those of examples/common.sh. Baselines use the awm_vla action chunk
+# (16 predicted, 8 executed) and train from scratch (no hub download of pretrained backbones here).
+# Outputs go to $OUT/compare/<policy>/seed<seed>; the last lines are the success table.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export HF_HUB_OFFLINE=1 MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=disabled
-TASK="${TASK:-button-press-topdown}"
-EPISODES="${EPISODES:-30}"
-STEPS="${STEPS:-400}"
-BATCH="${BATCH:-32}"
-EVAL_EPISODES="${EVAL_EPISODES:-10}"
-SIZE="${SIZE:-96}"
-OUT="${OUT:-outputs/demo}"
-POLICIES="${POLICIES:-act diffusion}"
-DATA="$OUT/data_${TASK}_${EPISODES}_${SIZE}px"
+source examples/common.sh
+POLICIES="${POLICIES:-awm_vla act}"
+SEEDS="${SEEDS:-0}"
 [ -f "$DATA/meta/info.json" ] || { echo "no dataset in $DATA: run make demo (or examples/demo.sh) first" >&2; exit 2; }
 
-declare -A FLAGS=(
-    [act]="--policy.chunk_size=16 --policy.n_action_steps=8 --policy.pretrained_backbone_weights=null"
-    [diffusion]="--policy.horizon=16 --policy.n_action_steps=8 --policy.pretrained_backbone_weights=null"
+declare -A POLICY=(  # name: policy type, then its --policy.* flags
+    [awm_vla]="awm_vla"
+    [awm_vla_policy_only]="awm_vla --policy.global_alignment=false --policy.object_alignment=false"
+    [act]="act --policy.chunk_size=16 --policy.n_action_steps=8 --policy.pretrained_backbone_weights=null"
+    [diffusion]="diffusion --policy.horizon=16 --policy.n_action_steps=8 --policy.pretrained_backbone_weights=null"
 )
 for policy in $POLICIES; do
-    [ -n "${FLAGS[$policy]+x}" ] || { echo "unknown policy $policy (expected one of ${!FLAGS[*]})" >&2; exit 2; }
-    echo "== $policy: lerobot-train ($STEPS steps, batch $BATCH) then lerobot-eval ($EVAL_EPISODES episodes)"
-    rm -rf "$OUT/compare/$policy"
-    # shellcheck disable=SC2086  # FLAGS holds several flags
-    .venv/bin/lerobot-train --policy.type="$policy" ${FLAGS[$policy]} --policy.device=cpu --policy.push_to_hub=false \
-        --dataset.repo_id="local/awm_demo_$TASK" --dataset.root="$DATA" --output_dir="$OUT/compare/$policy/train" \
-        --steps="$STEPS" --batch_size="$BATCH" --num_workers=2 --save_freq="$STEPS" --log_freq=50 \
-        --wandb.enable=false --seed=0
-    .venv/bin/lerobot-eval --policy.path="$OUT/compare/$policy/train/checkpoints/last/pretrained_model" \
-        --policy.device=cpu --env.type=awm_metaworld --env.task="$TASK" --env.instruction_split=heldout \
-        --env.render_size="$SIZE" --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=1 --eval.use_async_envs=false \
-        --output_dir="$OUT/compare/$policy/eval"
+    [ -n "${POLICY[$policy]+x}" ] || { echo "unknown policy $policy (expected one of ${!POLICY[*]})" >&2; exit 2; }
+done
+for seed in $SEEDS; do  # seed-major, so that an interrupted run still has every policy at the first seeds
+    for policy in $POLICIES; do
+        dir="$OUT/compare/$policy/seed$seed"
+        echo "== $policy, training seed $seed: lerobot-train ($STEPS steps, batch $BATCH), lerobot-eval ($EVAL_EPISODES episodes)"
+        read -r type flags <<< "${POLICY[$policy]}"
+        # shellcheck disable=SC2086  # flags holds several flags
+        train_policy "$type" "$dir/train" "$seed" $flags
+        eval_policy "$dir/train/checkpoints/last/pretrained_model" "$dir/eval"
+    done
 done
 
-report() {  # name, eval_info.json
-    [ -f "$2" ] || { echo "$1: no $2"; return; }
-    .venv/bin/python - "$1" "$2" <<'PYEOF'
+echo "== success on evaluation scenes (seeds 1000+, held-out phrasings), $STEPS steps at batch $BATCH on $DATA"
+.venv/bin/python - "$OUT/compare" "$SEEDS" $POLICIES <<'PYEOF'
 import json, sys
-overall = json.load(open(sys.argv[2]))["overall"]
-print(f"{sys.argv[1]:10s} {overall['pc_success']:5.1f}% of {overall['n_episodes']} episodes  ({sys.argv[2]})")
+from pathlib import Path
+root, seeds = Path(sys.argv[1]), sys.argv[2].split()
+for policy in sys.argv[3:]:
+    runs = [root / policy / f"seed{seed}" / "eval" / "eval_info.json" for seed in seeds]
+    runs = [run for run in runs if run.is_file()]
+    if not runs:
+        print(f"{policy:10s} no finished run under {root / policy}")
+        continue
+    overall = [json.loads(run.read_text())["overall"] for run in runs]
+    per_seed = ", ".join(f"{run.parent.parent.name} {o['pc_success']:.0f}%" for run, o in zip(runs, overall))
+    mean = sum(o["pc_success"] for o in overall) / len(overall)
+    print(f"{policy:10s} {mean:5.1f}% mean over {len(runs)} training seeds x {overall[0]['n_episodes']} episodes ({per_seed})")
 PYEOF
-}
-echo "== success on $EVAL_EPISODES evaluation episodes (seeds 1000+, held-out phrasings), $STEPS steps, batch $BATCH"
-report awm_vla "$OUT/eval/eval_info.json"
-for policy in $POLICIES; do report "$policy" "$OUT/compare/$policy/eval/eval_info.json"; done

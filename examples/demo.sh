@@ -3,19 +3,11 @@
 # train awm_vla on it with lerobot-train, evaluate with lerobot-eval on unseen scenes and held-out
 # phrasings (rationales written next to eval_info.json), check and draw the rationales, and measure how much
 # of the future the world model predicts on held-out expert episodes.
-# Knobs (environment variables): TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, SIZE, OUT.
+# Knobs (environment variables, examples/common.sh): TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, SIZE, OUT.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export HF_HUB_OFFLINE=1 MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=disabled
-TASK="${TASK:-button-press-topdown}"
-EPISODES="${EPISODES:-30}"
-STEPS="${STEPS:-400}"
-BATCH="${BATCH:-32}"
-EVAL_EPISODES="${EVAL_EPISODES:-10}"
-SIZE="${SIZE:-96}"
-OUT="${OUT:-outputs/demo}"
+source examples/common.sh
 PY=.venv/bin/python
-DATA="$OUT/data_${TASK}_${EPISODES}_${SIZE}px"
 HELDOUT="$OUT/heldout_${TASK}_10_${SIZE}px"  # 10 expert episodes from training seeds 1000+ (never trained on)
 
 if [ ! -f "$DATA/meta/info.json" ]; then
@@ -27,18 +19,10 @@ else
 fi
 
 echo "== 2/6 lerobot-train --policy.type=awm_vla ($STEPS steps, batch $BATCH)"
-rm -rf "$OUT/train"
-.venv/bin/lerobot-train --policy.type=awm_vla --policy.device=cpu --policy.push_to_hub=false \
-    --dataset.repo_id="local/awm_demo_$TASK" --dataset.root="$DATA" --output_dir="$OUT/train" \
-    --steps="$STEPS" --batch_size="$BATCH" --num_workers=2 --save_freq="$STEPS" --log_freq=50 \
-    --wandb.enable=false --seed=0
+train_policy awm_vla "$OUT/train" 0
 
 echo "== 3/6 lerobot-eval on $EVAL_EPISODES unseen scenes with held-out phrasings"
-rm -rf "$OUT/eval"
-.venv/bin/lerobot-eval --policy.path="$OUT/train/checkpoints/last/pretrained_model" --policy.device=cpu \
-    --env.type=awm_metaworld --env.task="$TASK" --env.instruction_split=heldout --env.render_size="$SIZE" \
-    --policy.rationale_dir="$OUT/eval/rationales" \
-    --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=1 --eval.use_async_envs=false --output_dir="$OUT/eval"
+eval_policy "$OUT/train/checkpoints/last/pretrained_model" "$OUT/eval" --policy.rationale_dir="$OUT/eval/rationales"
 
 echo "== 4/6 result"
 $PY - "$OUT/eval/eval_info.json" <<'PYEOF'

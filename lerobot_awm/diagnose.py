@@ -33,6 +33,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 from lerobot.policies.factory import make_pre_post_processors
 
 from .alignment import pool_targets, target_spread
+from .files import write_json_atomically
 from .modeling_awm_vla import AWMVLAPolicy
 from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT
 
@@ -148,11 +149,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="also write the report here (JSON)")
     args = parser.parse_args()
     report = diagnose(args.policy_path, args.dataset_root, args.frames, args.batch_size, args.seed)
-    text = json.dumps(report, indent=1)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
-    print(text)
+    print(write_json_atomically(args.out, report) if args.out else json.dumps(report, indent=1))
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from lerobot.policies.factory import make_pre_post_processors
 
 from .configuration_awm_vla import camera_name
 from .envs.suites import parse_suite_spec
+from .files import write_json_atomically
 from .modeling_awm_vla import AWMVLAPolicy
 from .rationale import draw_rationale
 
@@ -133,7 +134,7 @@ def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode
                     norm = np.linalg.norm(predicted) * np.linalg.norm(real)
                     direction_cosines.append(float(predicted @ real / norm) if norm > 1e-9 else 0.0)
             record["real_displacement"] = (future - now).round(4).tolist()
-        (out / f"rationales_{episode:03d}.json").write_text(json.dumps({"task": task, "success": success, "chunks": records}, indent=1))
+        write_json_atomically(out / f"rationales_{episode:03d}.json", {"task": task, "success": success, "chunks": records})
         if frames:
             from PIL import Image
 
@@ -150,7 +151,7 @@ def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode
         "faithfulness_cosine": float(np.mean(faithfulness)) if faithfulness else None,
         "faithfulness_draws": len(faithfulness), "horizon": horizon, "move_threshold_m": threshold,
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    write_json_atomically(out / "metrics.json", metrics)
     return metrics
 
 

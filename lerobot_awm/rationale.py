@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 from torch import Tensor
 
+from .files import write_json_atomically
 from .objects import OBJECT_VOCABULARY
 
 ONTO_DISTANCE = 0.05  # m: a predicted destination this close to another object reads as "onto" it
@@ -86,9 +86,7 @@ class RationaleLog:
             path = self.root / f"episode_{self.episode:04d}_env{index}.json"
             record = {"episode": self.episode, "env_index": index,
                       "chunks": [{"chunk": i, **step[index]} for i, step in enumerate(self.steps) if index < len(step)]}
-            tmp = path.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(record, indent=1))
-            tmp.replace(path)
+            write_json_atomically(path, record)
 
 
 def draw_rationale(frame: np.ndarray, rationale: dict, camera: str) -> np.ndarray:
