@@ -12,7 +12,7 @@ predicts an action chunk from the current frame only, exactly as at inference, a
     scores the same on both) and against the current frame's target (a model that only sees the present scores
     higher there), and `target_spread` (1.0: every frame has the same raw target);
   - objects (state source): the same matched / shuffled cosines for the decoded per-object embeddings;
-  - readout: position error of every present object now and H steps ahead, against predicting each slot's
+  - readout: whether each slot holds an object (accuracy); position error of every present object now and H steps ahead, against predicting each slot's
     mean position and (future) against the policy's own "now" prediction, i.e. predicting no motion; "moves or
     not" accuracy against always answering the majority; direction cosine of the predicted vs the real
     displacement of the objects that really moved.
@@ -65,7 +65,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
     loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, chosen), batch_size=batch_size)
 
     align, align_shuffled, align_current, spreads, obj, obj_shuffled = [], [], [], [], [], []
-    real_now, real_future, predicted_now, predicted_future, present = [], [], [], [], []
+    real_now, real_future, predicted_now, predicted_future, present, presence_correct = [], [], [], [], [], []
     for raw in loader:
         batch = preprocessor(raw)
         with torch.inference_mode():
@@ -99,6 +99,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
                 real_now.append(pose[:, 0, :, :3].numpy())
                 real_future.append(pose[:, 1, :, :3].numpy())
                 present.append(is_present.numpy())
+                presence_correct += ((now["presence_logit"] > 0) == is_present[:, 0]).flatten().tolist()
 
     report = {
         "policy": str(policy_path), "dataset": str(dataset_root), "frames": len(chosen), "seed": seed,
@@ -108,6 +109,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
         "obj_cosine": _mean(obj), "obj_cosine_shuffled": _mean(obj_shuffled),
     }
     if cfg.object_alignment:
+        report["slot_presence_accuracy"] = _mean(presence_correct)
         report.update(_readout_report(np.concatenate(real_now), np.concatenate(real_future), np.concatenate(predicted_now),
                                       np.concatenate(predicted_future), np.concatenate(present), cfg.rationale_move_threshold))
     return report

@@ -382,9 +382,11 @@ class AWMVLAPolicy(PreTrainedPolicy):
             visible = torch.zeros(centers.shape[:-1], dtype=torch.bool, device=pose.device)
         # The readout learns to read both the targets and Psi's (detached) predictions of them, so that it is
         # calibrated on what it reads at inference; no gradient reaches Psi or the policy through it.
+        unpadded = torch.stack([torch.ones_like(future_valid), future_valid], dim=1)[..., None].expand_as(present)  # (B, 2, K)
         loss_readout = sum(
             readout_loss(self.object_readout, embeddings.flatten(1, 2), pose.flatten(1, 2), class_id.flatten(1, 2),
-                         centers.flatten(1, 2), visible.flatten(1, 2), valid.flatten(1, 2))
+                         centers.flatten(1, 2), visible.flatten(1, 2), valid.flatten(1, 2), present.flatten(1, 2),
+                         unpadded.flatten(1, 2))
             for embeddings in (targets, predicted)
         ) / 2
         info = {"obj_cosine": mean_cosine.item(), "loss_readout": loss_readout.item(),

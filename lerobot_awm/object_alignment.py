@@ -102,7 +102,8 @@ class ObjectDecoder(nn.Module):
 
 
 class ObjectReadout(nn.Module):
-    """Maps an object embedding to interpretable quantities: world position, class, box centre per camera.
+    """Maps an object embedding to interpretable quantities: world position, class, box centre per camera, and
+    whether the slot holds an object at all (Psi decodes every slot; a rationale must not speak of empty ones).
 
     Trained on target-side embeddings and on Psi's predictions of them (both detached: a probe, it changes
     nothing upstream), then applied to Psi's predictions at inference, so a rationale can be checked against
@@ -114,7 +115,7 @@ class ObjectReadout(nn.Module):
         super().__init__()
         self.num_cameras = num_cameras
         self.net = nn.Sequential(nn.Linear(dim, dim // 2), nn.GELU(approximate="tanh"),
-                                 nn.Linear(dim // 2, 3 + len(OBJECT_VOCABULARY) + 2 * num_cameras))
+                                 nn.Linear(dim // 2, 3 + len(OBJECT_VOCABULARY) + 2 * num_cameras + 1))
 
     def forward(self, embeddings: Tensor) -> dict[str, Tensor]:  # (..., K, D)
         out = self.net(F.normalize(embeddings, dim=-1))
@@ -122,7 +123,8 @@ class ObjectReadout(nn.Module):
         return {
             "position": out[..., :3],  # (..., K, 3) metres
             "class_logits": out[..., 3 : 3 + v],  # (..., K, V)
-            "box_center": out[..., 3 + v :].unflatten(-1, (self.num_cameras, 2)),  # (..., K, C, 2) image fractions
+            "box_center": out[..., 3 + v : -1].unflatten(-1, (self.num_cameras, 2)),  # (..., K, C, 2) image fractions
+            "presence_logit": out[..., -1],  # (..., K)
         }
 
 
@@ -135,10 +137,12 @@ def masked_object_cosine(predicted: Tensor, target: Tensor, valid: Tensor) -> tu
 
 
 def readout_loss(readout: ObjectReadout, embeddings: Tensor, pose: Tensor, class_id: Tensor,
-                 box_centers: Tensor, box_visible: Tensor, valid: Tensor) -> Tensor:
-    """Supervise the readout on detached object embeddings (targets, or Psi's predictions) of valid objects.
+                 box_centers: Tensor, box_visible: Tensor, valid: Tensor, present: Tensor, unpadded: Tensor) -> Tensor:
+    """Supervise the readout on detached object embeddings (targets, or Psi's predictions): position, class and
+    boxes of valid objects, and presence over every slot of an unpadded frame.
 
-    embeddings: (B, K, D); pose: (B, K, 7); class_id: (B, K); box_centers: (B, K, C, 2); box_visible: (B, K, C).
+    embeddings: (B, K, D); pose: (B, K, 7); class_id: (B, K); box_centers: (B, K, C, 2); box_visible: (B, K, C);
+    valid, present, unpadded: (B, K) bool.
     """
     out = readout(embeddings.detach())
     weight = valid.to(embeddings.dtype)
@@ -147,4 +151,7 @@ def readout_loss(readout: ObjectReadout, embeddings: Tensor, pose: Tensor, class
     classes = F.cross_entropy(out["class_logits"].flatten(0, 1), class_id.long().clamp(min=0).flatten(), reduction="none")
     visible = box_visible.to(embeddings.dtype) * weight.unsqueeze(-1)  # (B, K, C)
     centers = (((out["box_center"] - box_centers) ** 2).sum(-1) * visible).sum() / visible.sum().clamp(min=1.0)
-    return ((position + classes.view_as(position)) * weight).sum() / count + centers
+    presence = F.binary_cross_entropy_with_logits(out["presence_logit"], present.to(embeddings.dtype), reduction="none")
+    scored = unpadded.to(embeddings.dtype)
+    presence = (presence * scored).sum() / scored.sum().clamp(min=1.0)
+    return ((position + classes.view_as(position)) * weight).sum() / count + centers + presence

@@ -15,12 +15,13 @@ ONTO_DISTANCE = 0.05  # m: a predicted destination this close to another object 
 AXIS_WORDS = (("right", "left"), ("forward", "back"), ("up", "down"))  # +/- world x, y, z
 
 
-def _relation(index: int, now: np.ndarray, future: np.ndarray, names: list[str]) -> str:
+def _relation(index: int, now: np.ndarray, future: np.ndarray, names: list[str], held: np.ndarray) -> str:
     """Where object `index` goes relative to the others: onto / towards one of them, else a direction.
 
-    Slots read as the same class as the mover are not "others" ("the button moves onto the button").
+    Only slots read as holding an object (`held`, (K,) bool) and as another class than the mover are "others"
+    ("the button moves onto the button" says nothing).
     """
-    others = [j for j in range(len(names)) if j != index and names[j] != names[index]]
+    others = [j for j in range(len(names)) if j != index and names[j] != names[index] and held[j]]
     if others:
         distances = np.linalg.norm(future[others] - future[index], axis=-1)  # (K-1,)
         if distances.min() < ONTO_DISTANCE:
@@ -37,27 +38,32 @@ def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras
                       move_threshold: float) -> list[dict]:
     """Readouts of the decoded current and future object embeddings -> one rationale dict per sample.
 
-    now / future: ObjectReadout outputs with position (B, K, 3), class_logits (B, K, V), box_center (B, K, C, 2).
+    now / future: ObjectReadout outputs with position (B, K, 3), class_logits (B, K, V), box_center (B, K, C, 2),
+    presence_logit (B, K). Slots read as empty (presence below one half now) are listed but never said to move.
     """
     confidence, classes = (t.numpy() for t in future["class_logits"].float().softmax(-1).max(-1))  # (B, K)
+    presence = now["presence_logit"].float().sigmoid().numpy()  # (B, K)
     p_now, p_future = now["position"].float().numpy(), future["position"].float().numpy()  # (B, K, 3)
     c_now, c_future = now["box_center"].float().numpy(), future["box_center"].float().numpy()  # (B, K, C, 2)
     moved = np.linalg.norm(p_future - p_now, axis=-1)  # (B, K)
     rationales = []
     for b in range(classes.shape[0]):
         names = [OBJECT_VOCABULARY[c] for c in classes[b].tolist()]
+        held = presence[b] >= 0.5  # (K,)
         objects = [
             {
                 "slot": k, "name": name, "confidence": round(float(confidence[b, k]), 3),
+                "present": bool(held[k]), "presence": round(float(presence[b, k]), 3),
                 "position_now": p_now[b, k].round(4).tolist(), "position_future": p_future[b, k].round(4).tolist(),
-                "distance_moved": round(float(moved[b, k]), 4), "moves": bool(moved[b, k] > move_threshold),
+                "distance_moved": round(float(moved[b, k]), 4), "moves": bool(moved[b, k] > move_threshold and held[k]),
                 "box_center_now": dict(zip(cameras, c_now[b, k].round(4).tolist(), strict=True)),
                 "box_center_future": dict(zip(cameras, c_future[b, k].round(4).tolist(), strict=True)),
             }
             for k, name in enumerate(names)
         ]
-        movers = [int(k) for k in np.argsort(-moved[b]) if moved[b, k] > move_threshold]
-        sentence = f"the {names[movers[0]]} moves {_relation(movers[0], p_now[b], p_future[b], names)}" if movers else "nothing moves"
+        movers = [int(k) for k in np.argsort(-moved[b]) if objects[k]["moves"]]
+        sentence = (f"the {names[movers[0]]} moves {_relation(movers[0], p_now[b], p_future[b], names, held)}"
+                    if movers else "nothing moves")
         rationales.append({"sentence": sentence, "moving": [names[k] for k in movers], "objects": objects})
     return rationales
 

@@ -8,6 +8,7 @@ import torch
 
 from lerobot_awm.loss_weighting import combine_losses
 from lerobot_awm.mgda import min_norm_weights
+from lerobot_awm.object_alignment import ObjectReadout, readout_loss
 from lerobot_awm.rationale import decode_rationales, draw_rationale
 from policy_helpers import IMAGE, OBJECT_KEYS, add_objects, inference_batch, tiny_config, tiny_object_policy, training_batch
 
@@ -132,11 +133,13 @@ def test_rationales_off_leaves_no_rationale():
     assert policy.last_rationale is None
 
 
-def readouts(positions, classes, centers):
+def readouts(positions, classes, centers, present=None):
     logits = torch.full((1, len(classes), 14), -10.0)
     for k, c in enumerate(classes):
         logits[0, k, c] = 10.0
-    return {"position": torch.tensor([positions]), "class_logits": logits, "box_center": torch.tensor([centers])}
+    presence = torch.tensor([[5.0 if p else -5.0 for p in (present or [True] * len(classes))]])
+    return {"position": torch.tensor([positions]), "class_logits": logits, "box_center": torch.tensor([centers]),
+            "presence_logit": presence}
 
 
 def test_decoded_rationale_says_which_object_moves_where():
@@ -155,6 +158,41 @@ def test_decoded_rationale_says_which_object_moves_where():
     assert confused["sentence"] == "the puck moves onto the goal"  # not "onto the puck": same class
     still = decode_rationales(now, now, ["image"], move_threshold=0.02)[0]
     assert still["sentence"] == "nothing moves" and not draw_rationale(frame, still, "image")[:50].any()
+
+
+def test_rationales_never_speak_of_slots_read_as_empty():
+    centers = [[[0.2, 0.2]], [[0.4, 0.4]], [[0.7, 0.6]], [[0.1, 0.9]]]
+    positions_now = [[0.0, 0.0, 0.1], [0.1, 0.0, 0.0], [0.3, 0.2, 0.0], [0.0, 0.5, 0.0]]
+    positions_future = [[0.0, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0], [0.6, 0.9, 0.4]]  # slot 3 moves the most
+    present = [True, True, False, False]  # the goal (slot 2) and slot 3 are read as empty
+    (rationale,) = decode_rationales(readouts(positions_now, [0, 1, 2, 5], centers, present),
+                                     readouts(positions_future, [0, 1, 2, 5], centers, present), ["image"], move_threshold=0.02)
+    assert rationale["moving"] == ["puck"]  # not the phantom button of slot 3
+    assert rationale["sentence"] == "the puck moves forward"  # not "onto the goal": no goal is held
+    assert [obj["present"] for obj in rationale["objects"]] == present
+    assert not rationale["objects"][3]["moves"]
+
+
+def test_readout_learns_which_slots_hold_an_object():
+    torch.manual_seed(0)
+    readout = ObjectReadout(16, num_cameras=1)
+    optimizer = torch.optim.Adam(readout.parameters(), lr=1e-2)
+    embeddings = torch.randn(64, 3, 16)
+    present = embeddings[..., 0] > 0  # (B, K): decodable from the embedding
+    unpadded = torch.ones_like(present)
+    zeros = torch.zeros(64, 3)
+    for _ in range(200):
+        loss = readout_loss(readout, embeddings, torch.zeros(64, 3, 7), zeros, torch.zeros(64, 3, 1, 2),
+                            torch.zeros(64, 3, 1, dtype=torch.bool), present, present, unpadded)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    accuracy = ((readout(embeddings)["presence_logit"] > 0) == present).float().mean().item()
+    assert accuracy > 0.95
+    padded = [readout_loss(readout, embeddings, torch.zeros(64, 3, 7), zeros, torch.zeros(64, 3, 1, 2),
+                           torch.zeros(64, 3, 1, dtype=torch.bool), present, labels, torch.zeros_like(present))
+              for labels in (present, ~present)]
+    assert padded[0].item() == padded[1].item()  # padded frames add no presence loss, whatever their labels
 
 
 def test_rationales_are_decoded_only_when_read(monkeypatch):

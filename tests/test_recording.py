@@ -176,21 +176,18 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
         future_offset=3, mlp_ratio=2.0,
     )
     policy = AWMVLAPolicy(config)
-    policy.train()
-    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=2)))
     assert policy.config.object_alignment  # the recorded annotations turn it on
     checkpoint = tmp_path / "ckpt"
     policy.save_pretrained(checkpoint)
     preprocessor, postprocessor = make_pre_post_processors(config, dataset_stats=ds.meta.stats)
     preprocessor.save_pretrained(checkpoint)
     postprocessor.save_pretrained(checkpoint)
-    del batch
 
     report = diagnose(str(checkpoint), str(root), frames=24, batch_size=8, seed=0)
     assert report["frames"] == 24 and report["objects_scored"] > 0
     for key in ("align_cosine", "align_cosine_shuffled", "align_cosine_current_frame", "obj_cosine", "obj_cosine_shuffled"):
         assert -1.0 <= report[key] <= 1.0, key
     assert 0.5 <= report["moving_object_majority_baseline"] <= 1.0
-    assert 0.0 <= report["moving_object_accuracy"] <= 1.0
+    assert 0.0 <= report["moving_object_accuracy"] <= 1.0 and 0.0 <= report["slot_presence_accuracy"] <= 1.0
     for key in ("position_error_now_m", "position_error_future_m", "position_error_future_slot_mean_m"):
         assert 0.0 <= report[key] < 10.0, key
