@@ -3,7 +3,7 @@
 # evaluation scenes (lerobot-eval's seeds 1000+) and held-out phrasings, all through lerobot-train and
 # lerobot-eval (examples/common.sh). Run `make demo` first (it records the dataset), then:
 #
-#     SEEDS="0 1 2" EVAL_EPISODES=50 bash benchmarks/compare_policies.sh
+#     SEEDS="0 1 2" bash benchmarks/compare_policies.sh
 #
 # Knobs (environment variables): POLICIES (default "awm_vla act"; also "awm_vla_policy_only", the same model
 # without any alignment (configs/policy_only.json), and "diffusion", whose default U-Net is slow on a CPU),
