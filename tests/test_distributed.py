@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -178,14 +179,16 @@ def _cli_observer(out_dir: Path, train_args: list[str]) -> None:
 
 
 def _launch(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=HERE.parent)
+    # A session of its own, so that a timeout can kill the workers too: a worker left behind keeps the pipe open.
+    return subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=HERE.parent,
+                            start_new_session=True)
 
 
 def _finish(process: subprocess.Popen, timeout: int) -> str:
     try:
         out, _ = process.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
-        process.kill()
+        os.killpg(process.pid, signal.SIGKILL)
         out, _ = process.communicate()
         raise AssertionError(f"{process.args} timed out:\n{out[-4000:]}") from None
     assert process.returncode == 0, f"{process.args} failed:\n{out[-6000:]}"
