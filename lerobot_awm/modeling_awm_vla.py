@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import logging
-import math
 from collections import deque
 
 import torch
@@ -25,7 +24,6 @@ from .language import InstructionEmbedder
 from .loss_weighting import combine_losses, loss_gradients
 from .mgda import min_norm_weights
 from .object_alignment import (
-    IDENTITY_SHARE,
     FixedObjectEmbedding,
     ObjectDecoder,
     ObjectReadout,
@@ -366,8 +364,7 @@ class AWMVLAPolicy(PreTrainedPolicy):
                 valid[:, frame] &= seen
             pooled = self.object_centering(torch.stack(pooled_frames, dim=1).flatten(0, 1), valid.flatten(0, 1))  # (2B, K, D)
             # Unit pooled part plus identity vector, weighted as in the state embedding.
-            targets = math.sqrt(1 - IDENTITY_SHARE) * F.normalize(pooled.unflatten(0, (-1, 2)), dim=-1) \
-                + math.sqrt(IDENTITY_SHARE) * self.object_embedding.identity_embedding(class_id)  # (B, 2, K, D)
+            targets = self.object_embedding.with_identity(F.normalize(pooled.unflatten(0, (-1, 2)), dim=-1), class_id)  # (B, 2, K, D)
 
         predicted_now, predicted_future = self.object_decoder(future_activations)  # (B, K, D) each
         predicted = torch.stack([predicted_now, predicted_future], dim=1)  # (B, 2, K, D)

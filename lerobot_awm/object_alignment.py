@@ -57,11 +57,15 @@ class FixedObjectEmbedding(nn.Module):
     def identity_embedding(self, class_id: Tensor) -> Tensor:  # (..., K) -> (..., K, D)
         return self.identity[class_id.long().clamp(0, len(OBJECT_VOCABULARY) - 1)]
 
+    def with_identity(self, unit_features: Tensor, class_id: Tensor) -> Tensor:
+        """Weights unit per-object features (..., K, D) and the class vector so that IDENTITY_SHARE of the cosine is the class."""
+        return math.sqrt(1 - IDENTITY_SHARE) * unit_features + math.sqrt(IDENTITY_SHARE) * self.identity_embedding(class_id)
+
     def forward(self, pose: Tensor, class_id: Tensor) -> Tensor:
         """pose: (..., K, 7) position xyz and wxyz quaternion; class_id: (..., K). Returns (..., K, D)."""
         features = torch.cat([pose[..., :3], quaternion_to_rotation_columns(pose[..., 3:POSE_DIM])], dim=-1)  # (..., K, 9)
         fourier = torch.cos(features @ self.frequencies + self.phases) * math.sqrt(2.0 / self.phases.numel())
-        return math.sqrt(1 - IDENTITY_SHARE) * fourier + math.sqrt(IDENTITY_SHARE) * self.identity_embedding(class_id)
+        return self.with_identity(fourier, class_id)
 
 
 def pool_tokens_in_boxes(tokens: Tensor, grid: tuple[int, int], boxes: Tensor) -> tuple[Tensor, Tensor]:
