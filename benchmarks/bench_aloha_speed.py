@@ -5,7 +5,7 @@ All numbers come from this one run on this machine; ratios are printed, never as
 
 Both envs replay the same joint-target actions (one expert episode, so the arms move and touch things as in
 real use). Rows:
-- ours: `AlohaSuiteEnv`, one or two cameras, RGB + segmentation boxes + object poses every step;
+- ours: `AlohaEnv`, one or two cameras, RGB + segmentation boxes + object poses every step;
 - lerobot aloha (as shipped): gym-aloha's env built from LeRobot's `AlohaEnv` config, what
   `lerobot-eval --env.type=aloha` runs (it renders three 640x480 cameras per step and returns one).
 """
@@ -23,20 +23,20 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 LEROBOT_TASK_IDS = {"transfer_cube": "AlohaTransferCube-v0", "insertion": "AlohaInsertion-v0"}
 
 
 def expert_actions(task: str) -> list[np.ndarray]:
     """The joint targets of one successful expert episode (train seed 0)."""
-    from lerobot_awm.envs.aloha_env import AlohaSuiteEnv
-    from lerobot_awm.envs.aloha_expert import make_expert
+    from lerobot_awm.envs.aloha.env import AlohaEnv
+    from lerobot_awm.envs.aloha.expert import AlohaExpert
 
-    env = AlohaSuiteEnv(task, seed_split="train", render_size=32)
+    env = AlohaEnv(task, seed_split="train", render_size=32)
     try:
         env.reset(seed=0)
-        expert = make_expert(env)
+        expert = AlohaExpert(env)
         expert.reset()
         actions = []
         while True:
@@ -65,9 +65,9 @@ def _time_steps(env, actions: list[np.ndarray], steps: int, frame_of) -> tuple[f
 
 
 def bench_ours(task: str, actions, steps: int, render_size: int, cameras: str) -> tuple[float, float]:
-    from lerobot_awm.envs.aloha_env import AlohaSuiteEnv
+    from lerobot_awm.envs.aloha.env import AlohaEnv
 
-    env = AlohaSuiteEnv(task, render_size=render_size, cameras=cameras, episode_length=5000)
+    env = AlohaEnv(task, render_size=render_size, cameras=cameras, episode_length=5000)
     first = cameras.split(",")[0]
     try:
         return _time_steps(env, actions, steps, lambda out: out[0]["pixels"][first])
@@ -76,9 +76,8 @@ def bench_ours(task: str, actions, steps: int, render_size: int, cameras: str) -
 
 
 def bench_lerobot(task: str, actions, steps: int) -> tuple[float, float]:
-    import gymnasium as gym
     import gym_aloha  # noqa: F401  (registers gym_aloha/*)
-
+    import gymnasium as gym
     from lerobot.envs.configs import AlohaEnv
 
     cfg = AlohaEnv(task=LEROBOT_TASK_IDS[task], episode_length=5000)
@@ -90,7 +89,7 @@ def bench_lerobot(task: str, actions, steps: int) -> tuple[float, float]:
 
 
 def bench_recording(tasks: list[str], episodes_per_task: int, render_size: int) -> tuple[float, int, int]:
-    from lerobot_awm.envs.aloha_suite import SUITE
+    from lerobot_awm.envs.aloha.tasks import SUITE
     from lerobot_awm.envs.recording import record
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_aloha_rec_"))

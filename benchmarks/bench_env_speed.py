@@ -4,7 +4,7 @@ recording throughput. All numbers come from this one run on this machine; ratios
     MUJOCO_GL=egl python benchmarks/bench_env_speed.py [--task push] [--steps 150] [--lerobot-steps 25]
 
 Rows:
-- ours: `MetaWorldLangEnv` at 128 px, one camera, RGB + segmentation boxes and object poses every step;
+- ours: `MetaWorldEnv` at 128 px, one camera, RGB + segmentation boxes and object poses every step;
 - lerobot metaworld (as shipped): `lerobot.envs.metaworld.MetaworldEnv`, what `lerobot-eval
   --env.type=metaworld` runs (480x480 corner2 frame, MuJoCo's default shadows, reflections, multisampling);
 - meta-world 128 px, default visuals: Meta-World's own renderer at our size, to show how much of the gap is
@@ -24,7 +24,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def _time_steps(env, steps: int, render) -> tuple[float, float]:
@@ -43,9 +43,9 @@ def _time_steps(env, steps: int, render) -> tuple[float, float]:
 
 
 def bench_ours(task: str, steps: int) -> tuple[float, float]:
-    from lerobot_awm.envs.metaworld_suite import MetaWorldLangEnv
+    from lerobot_awm.envs.metaworld.env import MetaWorldEnv
 
-    env = MetaWorldLangEnv(task, render_size=128, cameras="front")
+    env = MetaWorldEnv(task, render_size=128, cameras="front")
     try:
         return _time_steps(env, steps, lambda out: out[0]["pixels"]["front"])
     finally:

@@ -13,39 +13,34 @@ import pytest
 
 pytest.importorskip("gym_aloha")
 
-from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
-from lerobot.envs.factory import make_env, make_env_config  # noqa: E402
-from lerobot.envs.utils import env_to_policy_features, preprocess_observation  # noqa: E402
-from lerobot.utils.constants import ACTION  # noqa: E402
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.envs.factory import make_env, make_env_config
+from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+from lerobot.utils.constants import ACTION
 
-import lerobot_awm  # noqa: E402, F401  (registers the env types)
-from lerobot_awm.envs import recording  # noqa: E402
-from lerobot_awm.envs.aloha_env import AlohaSuiteEnv  # noqa: E402
-from lerobot_awm.envs.aloha_expert import make_expert  # noqa: E402
-from lerobot_awm.envs.aloha_suite import (  # noqa: E402
-    NUM_SLOTS,
-    SEEDS_PER_SPLIT,
-    SUITE,
-    TASKS,
-    AwmAlohaEnv,
-    resolve_tasks,
-    sim_seed,
-)
-from lerobot_awm.envs.suites import get_suite  # noqa: E402
-from lerobot_awm.objects import OBJECT_VOCABULARY  # noqa: E402
+import lerobot_awm  # noqa: F401  (registers the env types)
+from lerobot_awm.envs import recording
+from lerobot_awm.envs.aloha.config import AwmAlohaEnv
+from lerobot_awm.envs.aloha.env import AlohaEnv
+from lerobot_awm.envs.aloha.expert import AlohaExpert
+from lerobot_awm.envs.aloha.tasks import NUM_SLOTS, SUITE, TASKS
+from lerobot_awm.envs.suites import SEEDS_PER_SPLIT, get_suite, sim_seed
+from lerobot_awm.objects import OBJECT_VOCABULARY
+
+resolve_tasks = SUITE.resolve_tasks
 
 SMALL = {"render_size": 32}
 DATASET_DEFAULT_KEYS = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
 
 
 def _env(task="transfer_cube", **kwargs):
-    return AlohaSuiteEnv(task, **{**SMALL, **kwargs})
+    return AlohaEnv(task, **{**SMALL, **kwargs})
 
 
 def _run_expert(env, seed):
     """Roll the expert out from `seed` -> (success, steps, executed actions, observations)."""
     obs, _ = env.reset(seed=seed)
-    expert = make_expert(env)
+    expert = AlohaExpert(env)
     expert.reset()
     actions, observations = [], [obs]
     while True:
@@ -57,26 +52,29 @@ def _run_expert(env, seed):
 
 
 def test_registration_module_imports_no_simulator():
-    """`aloha_suite` is imported with the package: its module-level imports must stay light (simulator
-    modules are imported inside functions). The runtime check in a fresh interpreter is the slow test."""
+    """`aloha.config` and `aloha.tasks` are imported with the package: their module-level imports must stay
+    light (simulator modules are imported when an env is built). The runtime check in a fresh interpreter is
+    the slow test."""
     import ast
     import inspect
 
-    from lerobot_awm.envs import aloha_suite
+    from lerobot_awm.envs import suites
+    from lerobot_awm.envs.aloha import config, tasks
 
     heavy = {
         "mujoco",
         "gym_aloha",
         "dm_control",
-        "lerobot_awm.envs.aloha_env",
-        "lerobot_awm.envs.aloha_expert",
+        "lerobot_awm.envs.aloha.env",
+        "lerobot_awm.envs.aloha.expert",
     }
     top_level = set()
-    for node in ast.parse(inspect.getsource(aloha_suite)).body:
-        if isinstance(node, ast.Import):
-            top_level |= {alias.name for alias in node.names}
-        elif isinstance(node, ast.ImportFrom):
-            top_level.add(node.module)
+    for module in (config, tasks, suites):
+        for node in ast.parse(inspect.getsource(module)).body:
+            if isinstance(node, ast.Import):
+                top_level |= {alias.name for alias in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                top_level.add(node.module)
     assert not {m for m in top_level for h in heavy if m == h or m.startswith(h + ".")}
     assert isinstance(make_env_config("awm_aloha", task="insertion"), AwmAlohaEnv)
     assert get_suite("aloha") is SUITE
@@ -120,7 +118,7 @@ def test_task_names_and_phrasing_splits():
 def test_env_bad_arguments_name_the_field(kwargs, field):
     kwargs = {"task": "transfer_cube", **kwargs}
     with pytest.raises(ValueError, match=field):
-        AlohaSuiteEnv(kwargs.pop("task"), **kwargs)
+        AlohaEnv(kwargs.pop("task"), **kwargs)
 
 
 @pytest.mark.parametrize(
@@ -153,8 +151,37 @@ def test_bad_step_and_seed_inputs():
     with pytest.raises(TypeError, match="seed"):
         sim_seed(1.5, "train")
     with pytest.raises(TypeError, match="env"):
-        make_expert(SimpleNamespace(unwrapped="not an env"))
+        AlohaExpert(SimpleNamespace(unwrapped="not an env"))
     env.close()
+
+
+@pytest.mark.parametrize(("suite", "task"), [("aloha", "transfer_cube"), ("metaworld", "reach")])
+def test_every_suite_rejects_non_finite_actions_and_clips_out_of_range_ones(suite, task):
+    """One action contract in every suite (the env base class): a NaN or inf is an error naming the action,
+    a value beyond the action space acts as the bound."""
+    if suite == "metaworld":
+        pytest.importorskip("metaworld")
+    make = get_suite(suite).make_env
+    env, reference = make(task, **SMALL), make(task, **SMALL)
+    try:
+        env.reset(seed=1)
+        reference.reset(seed=1)
+        low, high = env.action_space.low, env.action_space.high  # (A,) each
+        for bad in (np.nan, np.inf):
+            action = (low + high) / 2
+            action[0] = bad
+            with pytest.raises(
+                ValueError, match=r"action: expected shape .* of finite values .*got non-finite"
+            ):
+                env.step(action)
+        beyond = np.where(np.arange(len(low)) % 2 == 0, high + 1.0, low - 1.0).astype(np.float32)
+        obs, *_ = env.step(beyond)
+        expected, *_ = reference.step(np.clip(beyond, low, high))
+        np.testing.assert_array_equal(obs["agent_pos"], expected["agent_pos"])
+        np.testing.assert_array_equal(obs["objects.pose"], expected["objects.pose"])
+    finally:
+        env.close()
+        reference.close()
 
 
 def test_expert_transfers_the_cube_on_eval_seeds():
@@ -180,8 +207,8 @@ def test_expert_inserts_the_peg_on_eval_seeds():
 def test_expert_actions_succeed_in_gym_aloha_itself(task, gym_id):
     """The 14-d actions mean the same in gym-aloha's own env (what LeRobot's `aloha` type runs): replayed
     open-loop on the same scene they follow the same joint trajectory and succeed at the same step."""
-    import gymnasium as gym
     import gym_aloha  # noqa: F401  (registers its envs)
+    import gymnasium as gym
 
     env = _env(task, seed_split="train")  # train seed s is gym-aloha's scene seed s
     ok, steps, actions, observations = _run_expert(env, seed=2)

@@ -14,41 +14,35 @@ import numpy as np
 import pytest
 
 pytest.importorskip("metaworld")
-import mujoco  # noqa: E402
-from lerobot.envs.configs import EnvConfig  # noqa: E402
-from lerobot.envs.factory import make_env, make_env_config  # noqa: E402
-from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, preprocess_observation  # noqa: E402
-from lerobot.utils.constants import ACTION  # noqa: E402
+import mujoco
+from lerobot.envs.configs import EnvConfig
+from lerobot.envs.factory import make_env, make_env_config
+from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, preprocess_observation
+from lerobot.utils.constants import ACTION
 
-import lerobot_awm  # noqa: E402, F401  (registers the env types)
-from lerobot_awm.envs.metaworld_config import AwmMetaWorldEnv  # noqa: E402
-from lerobot_awm.envs.metaworld_suite import (  # noqa: E402
-    CAMERA_VIEWS,
-    OUT_OF_VIEW_BODIES,
-    SUITE,
-    MetaWorldExpert,
-    MetaWorldLangEnv,
-)
-from lerobot_awm.envs.metaworld_tasks import (  # noqa: E402
-    SEEDS_PER_SPLIT,
-    SUITES,
-    TASKS,
-    resolve_tasks,
-    sim_seed,
-)
-from lerobot_awm.objects import OBJECT_VOCABULARY  # noqa: E402
+import lerobot_awm
+from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
+from lerobot_awm.envs.metaworld.env import CAMERA_VIEWS, OUT_OF_VIEW_BODIES, MetaWorldEnv
+from lerobot_awm.envs.metaworld.expert import MetaWorldExpert
+from lerobot_awm.envs.metaworld.tasks import SUITE, SUITES, TASKS
+from lerobot_awm.envs.suites import SEEDS_PER_SPLIT, sim_seed
+from lerobot_awm.objects import OBJECT_VOCABULARY
+
+resolve_tasks = SUITE.resolve_tasks
 
 SMALL = {"render_size": 48}
 
 
 def _env(task="reach", **kwargs):
-    return MetaWorldLangEnv(task, **{**SMALL, **kwargs})
+    return MetaWorldEnv(task, **{**SMALL, **kwargs})
 
 
 def test_registration_modules_do_not_import_simulators():
     """Modules imported with the package (a fast static check; the slow test below does the real import)."""
     heavy = {"mujoco", "metaworld", "gymnasium", "gym_aloha"}
-    for module in ("envs/__init__.py", "envs/metaworld_config.py", "envs/metaworld_tasks.py", "objects.py"):
+    modules = ["envs/__init__.py", "envs/suites.py", "envs/config.py", "objects.py"]
+    modules += [f"envs/metaworld/{name}.py" for name in ("__init__", "config", "tasks")]
+    for module in modules:
         tree = ast.parse((Path(lerobot_awm.__file__).parent / module).read_text())
         for node in tree.body:  # module level only: imports inside functions run when an env is built
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
@@ -65,6 +59,21 @@ def test_package_import_registers_env_without_simulators():
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
     assert isinstance(make_env_config("awm_metaworld", task="push"), AwmMetaWorldEnv)
+
+
+def test_package_import_leaves_mujoco_gl_to_env_building():
+    """Importing the package sets no environment variable; building an env through LeRobot's factory picks
+    EGL on a headless machine before MuJoCo is imported, so that lerobot-eval renders without a display."""
+    code = (
+        "import os, sys, lerobot_awm\n"
+        "assert 'MUJOCO_GL' not in os.environ and 'mujoco' not in sys.modules\n"
+        "from lerobot.envs.factory import make_env, make_env_config\n"
+        "make_env(make_env_config('awm_metaworld', task='reach', render_size=32), n_envs=1)\n"
+        "import mujoco\n"
+        "assert os.environ['MUJOCO_GL'] == 'egl' and mujoco.GLContext.__module__ == 'mujoco.egl'\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300, env=env)
 
 
 def test_suites_and_task_names():
@@ -91,7 +100,7 @@ def test_suites_and_task_names():
 def test_env_bad_arguments_name_the_field(kwargs, field):
     kwargs = {"task": "reach", **kwargs}
     with pytest.raises(ValueError, match=field):
-        MetaWorldLangEnv(kwargs.pop("task"), **kwargs)
+        MetaWorldEnv(kwargs.pop("task"), **kwargs)
 
 
 @pytest.mark.parametrize(

@@ -11,15 +11,14 @@ import pytest
 
 pytest.importorskip("metaworld")
 
-from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
-from lerobot.envs.utils import env_to_policy_features  # noqa: E402
-from lerobot.utils.constants import ACTION  # noqa: E402
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.envs.utils import env_to_policy_features
+from lerobot.utils.constants import ACTION
 
-from lerobot_awm.envs import recording  # noqa: E402
-from lerobot_awm.envs.metaworld_config import AwmMetaWorldEnv  # noqa: E402
-from lerobot_awm.envs.metaworld_suite import SUITE  # noqa: E402
-from lerobot_awm.envs.metaworld_tasks import TASKS  # noqa: E402
-from lerobot_awm.envs.suites import parse_suite_spec  # noqa: E402
+from lerobot_awm.envs import recording
+from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
+from lerobot_awm.envs.metaworld.tasks import SUITE, TASKS
+from lerobot_awm.envs.suites import parse_suite_spec
 
 TASKS_RECORDED = ["reach", "button-press-topdown"]
 DATASET_DEFAULT_KEYS = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
@@ -158,8 +157,8 @@ def test_bad_recording_arguments(tmp_path):
 
 def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(recorded, tmp_path):
     import torch
-    from lerobot.utils.feature_utils import dataset_to_policy_features
     from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.utils.feature_utils import dataset_to_policy_features
 
     from lerobot_awm import AWMVLAConfig, AWMVLAPolicy
     from lerobot_awm.diagnose import diagnose
@@ -171,9 +170,20 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     inputs = {k: f for k, f in features.items() if k != ACTION}
     torch.manual_seed(0)
     config = AWMVLAConfig(
-        device="cpu", input_features=inputs, output_features=outputs, hidden_dim=32, num_heads=2, cnn_channels=(8, 16),
-        num_vl_queries=8, num_future_tokens=8, dit_layers=4, alignment_layer=3, chunk_size=4, n_action_steps=2,
-        future_offset=3, mlp_ratio=2.0,
+        device="cpu",
+        input_features=inputs,
+        output_features=outputs,
+        hidden_dim=32,
+        num_heads=2,
+        cnn_channels=(8, 16),
+        num_vl_queries=8,
+        num_future_tokens=8,
+        dit_layers=4,
+        alignment_layer=3,
+        chunk_size=4,
+        n_action_steps=2,
+        future_offset=3,
+        mlp_ratio=2.0,
     )
     policy = AWMVLAPolicy(config)
     assert policy.config.object_alignment  # the recorded annotations turn it on
@@ -185,7 +195,13 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
 
     report = diagnose(str(checkpoint), str(root), frames=24, batch_size=8, seed=0)
     assert report["frames"] == 24 and report["objects_scored"] > 0
-    for key in ("align_cosine", "align_cosine_shuffled", "align_cosine_current_frame", "obj_cosine", "obj_cosine_shuffled"):
+    for key in (
+        "align_cosine",
+        "align_cosine_shuffled",
+        "align_cosine_current_frame",
+        "obj_cosine",
+        "obj_cosine_shuffled",
+    ):
         assert -1.0 <= report[key] <= 1.0, key
     assert 0.5 <= report["moving_object_majority_baseline"] <= 1.0
     assert 0.0 <= report["moving_object_accuracy"] <= 1.0 and 0.0 <= report["slot_presence_accuracy"] <= 1.0

@@ -1,17 +1,6 @@
-"""Simulator suites registered as LeRobot env types on import (Meta-World language suite, ALOHA bimanual).
-
-Only configuration modules are imported here: simulators load when an env is built.
+"""Simulator suites registered as LeRobot env types on import: `awm_metaworld` (Meta-World language suite)
+and `awm_aloha` (ALOHA bimanual). See `suites.py` for the layout; simulators load only when an env is built.
 """
 
-import os
-import sys
-
-# MuJoCo picks its GL backend when first imported; with no display its default (GLFW) fails inside
-# lerobot-eval ("gladLoadGL error"). Headless Linux gets EGL unless the user chose a backend.
-if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "egl")
-
-from . import (  # noqa: E402
-    aloha_suite,  # noqa: F401  (registers --env.type=awm_aloha)
-    metaworld_config,  # noqa: F401  (registers --env.type=awm_metaworld)
-)
+from lerobot_awm.envs.aloha import config as _aloha_config  # noqa: F401  (registers --env.type=awm_aloha)
+from lerobot_awm.envs.metaworld import config as _metaworld_config  # noqa: F401  (registers awm_metaworld)

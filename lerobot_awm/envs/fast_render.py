@@ -37,6 +37,44 @@ class FreeCamera:
         return cam
 
 
+@dataclass(frozen=True)
+class FixedCamera:
+    """One of the model's own cameras, in the interface SlotRenderer expects of a camera."""
+
+    camera_id: int
+
+    def to_mjv(self) -> mujoco.MjvCamera:
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        cam.fixedcamid = self.camera_id
+        return cam
+
+
+def subtree_geoms(model: mujoco.MjModel, root: int) -> np.ndarray:
+    """(n,) ids of the geoms of body `root` and of all its descendants."""
+    inside = np.zeros(model.nbody, dtype=bool)  # (nbody,)
+    inside[root] = True
+    for body in range(root + 1, model.nbody):  # MuJoCo numbers every body after its parent
+        inside[body] = inside[model.body_parentid[body]]
+    return np.flatnonzero(inside[model.geom_bodyid])
+
+
+def geom_slots(model: mujoco.MjModel, roots: list[int | None]) -> np.ndarray:
+    """(ngeom,) object slot of every geom: k where it belongs to the subtree of body `roots[k]`, else -1."""
+    slots = np.full(model.ngeom, -1, dtype=np.int64)
+    for k, root in enumerate(roots):
+        if root is not None:
+            slots[subtree_geoms(model, root)] = k
+    return slots
+
+
+def paint(model: mujoco.MjModel, geoms: np.ndarray, rgb: np.ndarray) -> None:
+    """Give `geoms` one flat opaque colour (3,); a material (and its texture) would override it."""
+    model.geom_matid[geoms] = -1
+    model.geom_rgba[geoms, :3] = rgb
+    model.geom_rgba[geoms, 3] = 1.0
+
+
 def make_model_fast(model: mujoco.MjModel, size: int) -> None:
     """Turn off shadows and multisampling; must run before a renderer is created for `model`."""
     model.vis.quality.shadowsize = 0
@@ -80,8 +118,9 @@ class SlotRenderer:
     def __init__(
         self,
         model: mujoco.MjModel,
+        *,
         size: int,
-        cameras: dict[str, FreeCamera],
+        cameras: dict[str, FreeCamera | FixedCamera],
         geom_slot: np.ndarray,
         site_slot: np.ndarray,
         num_slots: int,

@@ -21,16 +21,53 @@ import zlib
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import datasets
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.utils.constants import ACTION
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE, OBS_STR
 from tqdm import tqdm
 
-from lerobot_awm.envs.suites import Suite, dataset_features, obs_to_frame, parse_suite_spec
+from lerobot_awm.envs.suites import Suite, parse_suite_spec
 
 RECORDING_INFO = "meta/awm_recording.json"  # provenance written next to LeRobot's own metadata
+
+
+def policy_key(env_key: str) -> str:
+    """Policy/dataset key of a top-level env observation key (LeRobot's preprocess_observation mapping)."""
+    if env_key == "agent_pos":
+        return OBS_STATE
+    return f"{OBS_STR}.{env_key}"
+
+
+def dataset_features(observation_space: Any, action_space: Any, use_videos: bool = False) -> dict[str, dict]:
+    """LeRobotDataset features for an env, derived from its gymnasium spaces so both always agree."""
+    features: dict[str, dict] = {}
+    for key, space in observation_space.spaces.items():
+        if key == "pixels":
+            for cam, cam_space in space.spaces.items():
+                features[f"{OBS_IMAGES}.{cam}"] = {
+                    "dtype": "video" if use_videos else "image",
+                    "shape": tuple(cam_space.shape),
+                    "names": ["height", "width", "channels"],
+                }
+        else:
+            features[policy_key(key)] = {"dtype": "float32", "shape": tuple(space.shape), "names": None}
+    features[ACTION] = {"dtype": "float32", "shape": tuple(action_space.shape), "names": None}
+    return features
+
+
+def obs_to_frame(obs: dict[str, Any]) -> dict[str, np.ndarray]:
+    """One env observation -> the observation part of a dataset frame (keys as in `dataset_features`)."""
+    frame: dict[str, np.ndarray] = {}
+    for key, value in obs.items():
+        if key == "pixels":
+            for cam, img in value.items():
+                frame[f"{OBS_IMAGES}.{cam}"] = img
+        else:
+            frame[policy_key(key)] = np.asarray(value, dtype=np.float32)
+    return frame
 
 
 @dataclass

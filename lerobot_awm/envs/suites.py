@@ -1,48 +1,29 @@
-"""The small interface a simulator suite implements so the recorder (and benchmarks) can drive it.
+"""What a simulator suite is, in pure Python: tasks, phrasings, cameras, limits, and the registry of suites.
 
-A suite lives in its own module (`metaworld_suite.py`, `aloha_suite.py`) and is listed in `SUITE_MODULES`
-below, so that naming a suite imports its simulator only when it is used. The module exposes one object,
-`SUITE`, an instance of `Suite` (any object with these attributes works):
+Each suite (`metaworld/`, `aloha/`) has the same files: `tasks.py` (its `Suite` subclass, instance `SUITE`,
+and task records), `config.py` (the registered `--env.type`), `env.py` and `expert.py` (simulator code,
+imported only when an env or expert is built). Registering the env types imports this module and the suites'
+`tasks.py` and `config.py`, never a simulator.
 
-    SUITE.name                 str, e.g. "metaworld"; the recorder's `--suite` is `<name>` or `<name>:<tasks>`
-    SUITE.fps                  int, control frequency written into the dataset
-    SUITE.resolve_tasks(spec)  -> list[str]: task names for a suite/task spec ("mt10", "reach,push", "easy3");
-                               raises ValueError naming the spec and the known names when it is unknown
-    SUITE.make_env(task, *, seed_split="train"|"eval", instruction_split="train"|"heldout",
-                   render_size=int, episode_length=int|None, novel_appearance=bool) -> gymnasium.Env
-    SUITE.make_expert(env)     -> Expert bound to that env (it may read the env's privileged simulator state)
-    SUITE.robot_type           optional str stored in the dataset's metadata
-
-The env returned by `make_env` follows LeRobot's observation convention, which is also what
-`lerobot.envs.utils.preprocess_observation` maps to policy keys:
-
-    obs["pixels"][cam]   (H, W, 3) uint8   -> observation.images.<cam>
-    obs["agent_pos"]     (D,) float32      -> observation.state
-    obs[key]             float32 array     -> observation.<key>  ("objects.pose" -> observation.objects.pose,
-                                              see lerobot_awm/objects.py for the per-object keys)
-
-It also provides `env.task` (task name), `env.task_description` (the instruction phrasing drawn for the
-current episode), `env._max_episode_steps`, `info["is_success"]` on every step, truncation at
-`episode_length`, and `reset(seed=s)` that is deterministic in `s`. `seed_split` must map seeds into
-disjoint simulator seed ranges (train for recording, eval for lerobot-eval), enforced by the env.
-
-An Expert has two methods: `reset()` is called right after every `env.reset()`, `act()` returns the
-(action_dim,) float32 action for the env's current state. The recorder adds optional Gaussian noise, clips to
-the action space and records the action actually executed.
-
-`dataset_features(env)` below derives the LeRobotDataset features from the env's observation space, and
-`obs_to_frame` converts one observation into a dataset frame, so env and dataset agree key for key.
+The recorder (and the benchmarks) drive a suite through `SUITE.resolve_tasks(spec)`, `SUITE.make_env(task,
+**kwargs)` and `SUITE.make_expert(env)`; any object with those and `name`, `fps` works. Envs follow LeRobot's
+observation convention, which `lerobot.envs.utils.preprocess_observation` maps to policy keys (see
+`env.SuiteEnv`), give `env.task_description` (the phrasing drawn for the episode), `info["is_success"]` on
+every step, and are deterministic in `reset(seed=s)`. A user seed `s` of split `x` draws the scene with seed
+`SEED_OFFSETS[x] + s`, so the recorder (train) and lerobot-eval (eval) never see the same scene.
 """
 
 from __future__ import annotations
 
+import abc
 import importlib
-from typing import Any, Protocol
+import os
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from gymnasium import spaces
-from lerobot.configs import FeatureType, PolicyFeature
-from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE, OBS_STR
 
 from lerobot_awm.objects import (
     OBJECT_VOCABULARY,
@@ -53,31 +34,35 @@ from lerobot_awm.objects import (
     box_key,
 )
 
-# Suite name -> module exposing SUITE. Imported lazily: registering env types must not import simulators.
-SUITE_MODULES: dict[str, str] = {
-    "metaworld": "lerobot_awm.envs.metaworld_suite",
-    "aloha": "lerobot_awm.envs.aloha_suite",
-}
-
-SEED_SPLITS = ("train", "eval")
 INSTRUCTION_SPLITS = ("train", "heldout")
-
-# Limits shared by every suite. A user seed s of split x draws the scene with seed SEED_OFFSETS[x] + s,
-# s in [0, SEEDS_PER_SPLIT): the recorder (train) and lerobot-eval (eval) can never see the same scene.
-MAX_EPISODE_LENGTH = 5000
-RENDER_SIZE_RANGE = (32, 512)
 SEEDS_PER_SPLIT = 1_000_000
 SEED_OFFSETS = {"train": 0, "eval": SEEDS_PER_SPLIT}
+MAX_EPISODE_LENGTH = 5000
+RENDER_SIZE_RANGE = (32, 512)
+DEFAULT_RENDER_SIZE = 128
+
+# Suite name -> module exposing its SUITE.
+SUITE_MODULES: dict[str, str] = {
+    "metaworld": "lerobot_awm.envs.metaworld.tasks",
+    "aloha": "lerobot_awm.envs.aloha.tasks",
+}
+
+Layout = dict[str, tuple[str, tuple[int, ...]]]  # env observation key -> (policy key, shape)
 
 
 def _is_int(value: Any) -> bool:
     return not isinstance(value, bool) and isinstance(value, int | np.integer)
 
 
-def sim_seed(seed: int, seed_split: str) -> int:
-    """The scene seed of user seed `seed` in `seed_split` (disjoint ranges per split)."""
+def check_seed_split(seed_split: str) -> str:
     if seed_split not in SEED_OFFSETS:
         raise ValueError(f"seed_split: expected one of {tuple(SEED_OFFSETS)}, got {seed_split!r}")
+    return seed_split
+
+
+def sim_seed(seed: int, seed_split: str) -> int:
+    """The scene seed of user seed `seed` in `seed_split` (disjoint ranges per split)."""
+    check_seed_split(seed_split)
     if not _is_int(seed):
         raise TypeError(f"seed: expected an int, got {type(seed).__name__}")
     if not 0 <= seed < SEEDS_PER_SPLIT:
@@ -87,16 +72,10 @@ def sim_seed(seed: int, seed_split: str) -> int:
     return SEED_OFFSETS[seed_split] + int(seed)
 
 
-def parse_cameras(cameras: str | tuple[str, ...] | list[str], known: tuple[str, ...]) -> tuple[str, ...]:
-    """Comma-separated (or listed) camera names, distinct and among the suite's `known` cameras."""
-    cams = (
-        tuple(c.strip() for c in cameras.split(",") if c.strip())
-        if isinstance(cameras, str)
-        else tuple(cameras)
-    )
-    if not cams or len(set(cams)) != len(cams) or any(c not in known for c in cams):
-        raise ValueError(f"cameras: expected distinct names from {known} (comma-separated), got {cameras!r}")
-    return cams
+def check_instruction_split(split: str) -> str:
+    if split not in INSTRUCTION_SPLITS:
+        raise ValueError(f"instruction_split: expected one of {INSTRUCTION_SPLITS}, got {split!r}")
+    return split
 
 
 def check_render_size(render_size: int) -> int:
@@ -114,111 +93,142 @@ def check_episode_length(episode_length: int) -> int:
     return int(episode_length)
 
 
-def observation_layout(
-    cameras: tuple[str, ...], render_size: int, state_dim: int, num_slots: int
-) -> dict[str, tuple[str, tuple[int, ...]]]:
-    """Env observation key (`pixels/<cam>` for images) -> (policy key, shape); env and EnvConfig use it."""
-    layout: dict[str, tuple[str, tuple[int, ...]]] = {
-        f"pixels/{cam}": (f"observation.images.{cam}", (render_size, render_size, 3)) for cam in cameras
-    }
-    layout["agent_pos"] = ("observation.state", (state_dim,))
-    layout["objects.present"] = (OBJECTS_PRESENT, (num_slots,))
-    layout["objects.class_id"] = (OBJECTS_CLASS_ID, (num_slots,))
-    layout["objects.pose"] = (OBJECTS_POSE, (num_slots, POSE_DIM))
-    for cam in cameras:
-        layout[f"objects.box.{cam}"] = (box_key(cam), (num_slots, 4))
-    return layout
+def use_headless_gl_by_default() -> None:
+    """MuJoCo picks its GL backend when first imported, and with no display its default (GLFW) fails inside
+    lerobot-eval ("gladLoadGL error"): headless Linux gets EGL unless the user chose a backend. Run before a
+    simulator module is imported, not on package import, so that importing the policy changes nothing."""
+    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def observation_space(layout: dict[str, tuple[str, tuple[int, ...]]]) -> spaces.Dict:
-    """The env's gymnasium observation space for an `observation_layout`."""
-    pixels, rest = {}, {}
-    for env_key, (_, shape) in layout.items():
-        if env_key.startswith("pixels/"):
-            pixels[env_key.removeprefix("pixels/")] = spaces.Box(0, 255, shape=shape, dtype=np.uint8)
-        elif env_key == "objects.class_id":
-            rest[env_key] = spaces.Box(-1, len(OBJECT_VOCABULARY) - 1, shape=shape, dtype=np.float32)
-        elif env_key == "objects.present" or env_key.startswith("objects.box."):
-            rest[env_key] = spaces.Box(0.0, 1.0, shape=shape, dtype=np.float32)
-        else:
-            rest[env_key] = spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
-    return spaces.Dict({"pixels": spaces.Dict(pixels), **rest})
+def _import(path: str) -> Any:
+    """The object `module:name` names, importing its (simulator) module now."""
+    use_headless_gl_by_default()
+    module, _, name = path.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
-def add_layout_features(
-    features: dict[str, PolicyFeature],
-    features_map: dict[str, str],
-    layout: dict[str, tuple[str, tuple[int, ...]]],
-) -> None:
-    """Fill an EnvConfig's `features` / `features_map` from an `observation_layout`, in place."""
-    for env_key, (policy_key, shape) in layout.items():
-        kind = FeatureType.VISUAL if env_key.startswith("pixels/") else FeatureType.STATE
-        features[env_key] = PolicyFeature(type=kind, shape=shape)
-        features_map[env_key] = policy_key
+@dataclass(frozen=True, kw_only=True)
+class SuiteTask(abc.ABC):
+    """A task of any suite: its name and instruction phrasings in two disjoint splits."""
 
-
-class Expert(Protocol):
-    def reset(self) -> None: ...
-
-    def act(self) -> np.ndarray: ...
-
-
-class Suite(Protocol):
     name: str
-    fps: int
+    train_instructions: tuple[str, ...]
+    heldout_instructions: tuple[str, ...]  # never written into training data
 
-    def resolve_tasks(self, spec: str) -> list[str]: ...
+    def instructions(self, split: str) -> tuple[str, ...]:
+        check_instruction_split(split)
+        return self.train_instructions if split == "train" else self.heldout_instructions
 
-    def make_env(self, task: str, **kwargs: Any) -> Any: ...
+    @abc.abstractmethod
+    def slot_names(self) -> tuple[str | None, ...]:
+        """(K,) OBJECT_VOCABULARY name of every object slot, None for the slots this task leaves empty."""
 
-    def make_expert(self, env: Any) -> Expert: ...
+    def slot_classes(self) -> np.ndarray:
+        """(K,) float32 class id of every slot, -1 where empty (constant over a task's episodes)."""
+        names = self.slot_names()
+        return np.array([OBJECT_VOCABULARY.index(n) if n else -1 for n in names], dtype=np.float32)
+
+
+class Suite:
+    """One simulator suite as its env type, its envs and the recorder see it. A subclass sets the attributes;
+    `env_class_path` and `expert_class_path` ("module:Class") are imported only when one is built."""
+
+    name: str  # the recorder's `--suite <name>[:<tasks>]`
+    label: str  # the simulator's name in messages
+    fps: int  # control rate, written into recorded datasets
+    robot_type: str  # stored in recorded datasets' metadata
+    action_dim: int
+    action_doc: str  # what the action's values mean, for error messages
+    state_dim: int
+    num_slots: int  # object slots K, the same for every task so that datasets of all tasks share shapes
+    cameras: tuple[str, ...]  # the first is the default
+    default_episode_length: int
+    tasks: Mapping[str, SuiteTask]
+    task_sets: Mapping[str, tuple[str, ...]]  # named lists of tasks, e.g. "all"
+    env_class_path: str
+    expert_class_path: str
+
+    def canonical_task(self, name: str) -> str:
+        """The task name that `name` spells."""
+        return name.strip()
+
+    def resolve_tasks(self, spec: str | None) -> list[str]:
+        """`a`, `a,b` or a task set, mixed freely -> task names in order, without repeats."""
+        if spec is None or not str(spec).strip():
+            raise ValueError(
+                f"task: give a {self.label} task, a task set or a comma-separated list; got {spec!r}"
+            )
+        out: list[str] = []
+        for item in (s.strip() for s in str(spec).split(",") if s.strip()):
+            if item in self.task_sets:
+                names: Sequence[str] = self.task_sets[item]
+            elif self.canonical_task(item) in self.tasks:
+                names = [self.canonical_task(item)]
+            else:
+                raise ValueError(
+                    f"task: unknown {self.label} task or task set {item!r} in {spec!r}; "
+                    f"task sets: {sorted(self.task_sets)}; tasks: {sorted(self.tasks)}"
+                )
+            out += [n for n in names if n not in out]
+        return out
+
+    def get_task(self, name: str) -> SuiteTask:
+        """The one task an env runs; a task set is an error (the env type builds one env group per task)."""
+        key = self.canonical_task(name)
+        if key in self.tasks:
+            return self.tasks[key]
+        self.resolve_tasks(name)  # raises the error naming the known tasks
+        raise ValueError(
+            f"task: {name!r} names several {self.label} tasks; an env runs one of {sorted(self.tasks)}"
+        )
+
+    def parse_cameras(self, cameras: str | Sequence[str]) -> tuple[str, ...]:
+        """Comma-separated (or listed) camera names, distinct and among the suite's cameras."""
+        if isinstance(cameras, str):
+            names = tuple(c.strip() for c in cameras.split(",") if c.strip())
+        else:
+            names = tuple(cameras)
+        if not names or len(set(names)) != len(names) or any(c not in self.cameras for c in names):
+            raise ValueError(
+                f"cameras: expected distinct names from {self.cameras} (comma-separated), got {cameras!r}"
+            )
+        return names
+
+    def observation_layout(self, cameras: tuple[str, ...], render_size: int) -> Layout:
+        """Env observation key (`pixels/<cam>` for images) -> (policy key, shape), for env and EnvConfig."""
+        layout: Layout = {
+            f"pixels/{cam}": (f"observation.images.{cam}", (render_size, render_size, 3)) for cam in cameras
+        }
+        layout["agent_pos"] = ("observation.state", (self.state_dim,))
+        layout["objects.present"] = (OBJECTS_PRESENT, (self.num_slots,))
+        layout["objects.class_id"] = (OBJECTS_CLASS_ID, (self.num_slots,))
+        layout["objects.pose"] = (OBJECTS_POSE, (self.num_slots, POSE_DIM))
+        for cam in cameras:
+            layout[f"objects.box.{cam}"] = (box_key(cam), (self.num_slots, 4))
+        return layout
+
+    def env_class(self) -> type:
+        return _import(self.env_class_path)
+
+    def make_env(self, task: str, **kwargs: Any) -> Any:
+        """An env of one task; kwargs as `env.SuiteEnv` takes them (seed_split, render_size, cameras, ...)."""
+        return self.env_class()(task, **kwargs)
+
+    def make_expert(self, env: Any) -> Any:
+        """The scripted expert bound to `env` (it may read the env's privileged simulator state)."""
+        return _import(self.expert_class_path)(env)
 
 
 def get_suite(name: str) -> Suite:
-    """The SUITE object of a registered suite, importing its simulator now."""
+    """The SUITE object of a registered suite."""
     if name not in SUITE_MODULES:
         raise ValueError(f"Unknown suite {name!r}; known suites: {sorted(SUITE_MODULES)}")
     return importlib.import_module(SUITE_MODULES[name]).SUITE
 
 
 def parse_suite_spec(spec: str) -> tuple[Suite, list[str]]:
-    """`metaworld:easy3` -> (metaworld SUITE, its tasks); a bare `metaworld` means its default suite."""
+    """`metaworld:easy3` -> (metaworld SUITE, its tasks); a bare `metaworld` means all its tasks."""
     name, _, tasks = spec.partition(":")
     suite = get_suite(name.strip())
     return suite, suite.resolve_tasks(tasks.strip() or "all")
-
-
-def policy_key(env_key: str) -> str:
-    """Policy/dataset key of a top-level env observation key (LeRobot's preprocess_observation mapping)."""
-    if env_key == "agent_pos":
-        return OBS_STATE
-    return f"{OBS_STR}.{env_key}"
-
-
-def dataset_features(observation_space: Any, action_space: Any, use_videos: bool = False) -> dict[str, dict]:
-    """LeRobotDataset features for an env, derived from its gymnasium spaces so both always agree."""
-    features: dict[str, dict] = {}
-    for key, space in observation_space.spaces.items():
-        if key == "pixels":
-            for cam, cam_space in space.spaces.items():
-                features[f"{OBS_IMAGES}.{cam}"] = {
-                    "dtype": "video" if use_videos else "image",
-                    "shape": tuple(cam_space.shape),
-                    "names": ["height", "width", "channels"],
-                }
-        else:
-            features[policy_key(key)] = {"dtype": "float32", "shape": tuple(space.shape), "names": None}
-    features[ACTION] = {"dtype": "float32", "shape": tuple(action_space.shape), "names": None}
-    return features
-
-
-def obs_to_frame(obs: dict[str, Any]) -> dict[str, np.ndarray]:
-    """One env observation -> the observation part of a dataset frame (keys as in `dataset_features`)."""
-    frame: dict[str, np.ndarray] = {}
-    for key, value in obs.items():
-        if key == "pixels":
-            for cam, img in value.items():
-                frame[f"{OBS_IMAGES}.{cam}"] = img
-        else:
-            frame[policy_key(key)] = np.asarray(value, dtype=np.float32)
-    return frame

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from lerobot_awm.envs.aloha_env import ARM_QPOS, SIDES, TCP_OFFSET, AlohaSuiteEnv
+from lerobot_awm.envs.aloha.env import ARM_QPOS, SIDES, TCP_OFFSET, AlohaEnv
+from lerobot_awm.envs.env import SuiteExpert
 
 GRIP_OPEN, GRIP_CLOSED = 1.0, 0.0  # normalized gripper commands
 
@@ -110,7 +111,7 @@ class Stage:
     """
 
     duration: int
-    targets: Callable[[AlohaSuiteEnv], tuple[Target | None, Target | None]]
+    targets: Callable[[AlohaEnv], tuple[Target | None, Target | None]]
     track: bool = False
 
 
@@ -128,17 +129,20 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
     return (np.sin((1 - t) * angle) * q0 + np.sin(t * angle) * q1) / np.sin(angle)
 
 
-class ScriptedExpert:
-    """Follows a task's stages; each stage's targets are computed from the simulator when it starts.
+class AlohaExpert(SuiteExpert):
+    """Follows the task's stages (see PLANS); each stage's targets are computed from the simulator when it
+    starts. Reads privileged simulator state (object poses); the actions are plain 14-d joint targets."""
 
-    Call `reset()` after `env.reset()`, then `act()` once per step. Reads privileged simulator state (object
-    poses), which is what a scripted demonstrator is for; the actions it returns are plain 14-d joint targets.
-    """
+    env_class = AlohaEnv
 
-    def __init__(self, env: AlohaSuiteEnv, stages: list[Stage]):
-        self.env = env
-        self.stages = stages
-        self.ik = {side: ArmIK(env.model, side) for side in SIDES}
+    def __init__(self, env) -> None:
+        super().__init__(env)
+        if self.env.task not in PLANS:
+            raise ValueError(
+                f"task: no scripted expert for {self.env.task!r}; experts exist for {sorted(PLANS)}"
+            )
+        self.stages = PLANS[self.env.task]()
+        self.ik = {side: ArmIK(self.env.model, side) for side in SIDES}
 
     def reset(self) -> None:
         env = self.env
@@ -185,6 +189,12 @@ class ScriptedExpert:
 
 
 # ----- plans ----------------------------------------------------------------------------------------------
+
+
+def _hold(env: AlohaEnv) -> tuple[None, None]:
+    """Both grippers keep their last targets: the end of every plan, for episodes that go on."""
+    return None, None
+
 
 # Tool-point height above the table top (z = 0) for every top-down grasp: the prong tips, 0.024 beyond the
 # tool point, clear the table by 2 mm. Only the tapered tips reach the 2 cm peg, so every millimetre deeper
@@ -233,9 +243,6 @@ def transfer_cube_stages() -> list[Stage]:
     def retreat_right(env):
         return None, Target(HANDOVER + [0.15, 0, 0.05], RIGHT_FORWARD, GRIP_OPEN)
 
-    def hold(env):
-        return None, None
-
     return [
         Stage(30, above_cube),
         Stage(20, descend),
@@ -246,7 +253,7 @@ def transfer_cube_stages() -> list[Stage]:
         Stage(12, close_left),
         Stage(10, open_right),
         Stage(20, retreat_right),
-        Stage(20, hold),
+        Stage(20, _hold),
     ]
 
 
@@ -309,9 +316,6 @@ def insertion_stages() -> list[Stage]:
     def insert(env):
         return None, Target(peg_at(env, 0.045), RIGHT_DOWN, GRIP_CLOSED)
 
-    def hold(env):
-        return None, None
-
     return [
         Stage(35, above_parts),
         Stage(20, descend),
@@ -320,7 +324,7 @@ def insertion_stages() -> list[Stage]:
         Stage(40, present_socket),
         Stage(40, align, track=True),
         Stage(30, insert, track=True),
-        Stage(20, hold),
+        Stage(20, _hold),
     ]
 
 
@@ -334,13 +338,3 @@ PLANS: dict[str, Callable[[], list[Stage]]] = {
     "transfer_cube": transfer_cube_stages,
     "insertion": insertion_stages,
 }
-
-
-def make_expert(env) -> ScriptedExpert:
-    """The scripted expert of an `AlohaSuiteEnv` (or a wrapper of one)."""
-    base = env.unwrapped
-    if not isinstance(base, AlohaSuiteEnv):
-        raise TypeError(f"env: expected an AlohaSuiteEnv, got {type(base).__name__}")
-    if base.task not in PLANS:
-        raise ValueError(f"task: no scripted expert for {base.task!r}; experts exist for {sorted(PLANS)}")
-    return ScriptedExpert(base, PLANS[base.task]())

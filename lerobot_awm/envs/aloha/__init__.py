@@ -1,0 +1,1 @@
+"""ALOHA bimanual suite (the humanoid stand-in): gym-aloha's transfer-cube and insertion scenes."""

@@ -1,0 +1,73 @@
+"""Meta-World language suite: tasks, task sets (`mt10`, `easy3`, ...), phrasings, cameras and dimensions.
+
+Pure Python on purpose: the `awm_metaworld` env type validates its arguments and declares its features from
+this module when the package is imported, and that must not import Meta-World or MuJoCo. Tasks and phrasings
+are data, in `tasks.json`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from lerobot_awm.envs.suites import Suite, SuiteTask
+
+NUM_SLOTS = 4  # gripper, object, second object, goal
+
+
+@dataclass(frozen=True, kw_only=True)
+class MetaWorldTask(SuiteTask):
+    env_name: str  # Meta-World v3 env name
+    expert: str  # class name in metaworld.policies
+    objects: tuple[tuple[str, str] | None, tuple[str, str] | None]  # (class, root body) of object slots 1, 2
+    second_object_site: str | None  # site giving the second object's position (its body origin is off-centre)
+    goal_site: str | None  # site drawn as the goal marker; None: no marker is drawn
+
+    def slot_names(self) -> tuple[str | None, ...]:
+        return ("gripper", *(o[0] if o else None for o in self.objects), "goal")
+
+
+def _load() -> tuple[dict[str, MetaWorldTask], dict[str, tuple[str, ...]]]:
+    raw = json.loads(Path(__file__).with_name("tasks.json").read_text())
+    tasks = {
+        name: MetaWorldTask(
+            name=name,
+            env_name=t["env"],
+            expert=t["expert"],
+            objects=tuple(tuple(o) if o else None for o in t["objects"]),
+            second_object_site=t.get("second_object_site"),
+            goal_site=t["goal_site"],
+            train_instructions=tuple(t["train"]),
+            heldout_instructions=tuple(t["heldout"]),
+        )
+        for name, t in raw["tasks"].items()
+    }
+    return tasks, {name: tuple(members) for name, members in raw["suites"].items()}
+
+
+TASKS, SUITES = _load()  # SUITES: Meta-World's named task sets (`mt10`, `mt12` = `all`, `easy3`, ...)
+
+
+class MetaWorldSuite(Suite):
+    name = "metaworld"
+    label = "Meta-World"
+    robot_type = "sawyer"
+    fps = 80  # Meta-World's control rate (frame_skip 5 x 2.5 ms)
+    action_dim = 4
+    action_doc = "hand xyz delta and gripper effort, each in [-1, 1]"
+    state_dim = 4  # hand xyz (m) + gripper opening (Meta-World's normalized finger distance)
+    num_slots = NUM_SLOTS
+    cameras = ("front", "top")  # "front" is upright and close; "top" looks down from the far side
+    default_episode_length = 200  # experts need 35-130 steps (peg-insert-side up to ~260)
+    tasks = TASKS
+    task_sets = SUITES
+    env_class_path = "lerobot_awm.envs.metaworld.env:MetaWorldEnv"
+    expert_class_path = "lerobot_awm.envs.metaworld.expert:MetaWorldExpert"
+
+    def canonical_task(self, name: str) -> str:
+        """Accept `push`, `push-v3` and `metaworld-push-v3` (LeRobot's spelling) for the same task."""
+        return name.strip().removeprefix("metaworld-").removesuffix("-v3")
+
+
+SUITE = MetaWorldSuite()
