@@ -1,7 +1,11 @@
-.PHONY: setup test test-all demo bench
+.PHONY: setup lint test test-all demo bench
 
 setup:
 	bash scripts/setup.sh
+
+# ruff over the whole tree (what CI runs before the tests).
+lint: setup
+	.venv/bin/ruff check .
 
 # Fast CPU test suite (what CI runs).
 test: setup

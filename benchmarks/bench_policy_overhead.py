@@ -3,7 +3,8 @@
 Every ratio compares policies measured in this one run, on this machine, with the same torch thread count,
 interleaving the variants so that background load hits all of them alike. Usage:
 
-    .venv/bin/python benchmarks/bench_policy_overhead.py [--threads 2] [--batch 32] [--image 96] [--repeats 15]
+    .venv/bin/python benchmarks/bench_policy_overhead.py \
+        [--threads 2] [--batch 32] [--image 96] [--repeats 15]
 
 Variants (the `awm_vla` defaults otherwise: width 128, 8 DiT blocks, M=32, 4 objects with boxes):
   full_ub      global + object alignment, MGDA-UB weights (the default)
@@ -48,7 +49,9 @@ def build(image: int, **overrides) -> AWMVLAPolicy:
     }
     outputs = {"action": PolicyFeature(FeatureType.ACTION, (4,))}
     torch.manual_seed(0)
-    return AWMVLAPolicy(AWMVLAConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides))
+    return AWMVLAPolicy(
+        AWMVLAConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides)
+    )
 
 
 def trainable(module: torch.nn.Module) -> int:
@@ -56,8 +59,9 @@ def trainable(module: torch.nn.Module) -> int:
 
 
 def world_model_parts(policy: AWMVLAPolicy) -> int:
-    parts = [getattr(policy, name) for name in ("future_projector", "object_decoder", "object_readout") if hasattr(policy, name)]
-    return sum(trainable(part) for part in parts)
+    """The alignment objectives' heads: the projector, Psi and the readout."""
+    objectives = (policy.model.global_alignment, policy.model.object_alignment)
+    return sum(trainable(objective) for objective in objectives if objective is not None)
 
 
 def batch_for(policy: AWMVLAPolicy, batch_size: int, image: int, training: bool) -> dict:
@@ -127,7 +131,9 @@ def interleaved_medians(fns: dict, repeats: int, warmup: int = 3) -> dict[str, f
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--image", type=int, default=96)
@@ -144,12 +150,14 @@ def main() -> None:
     full, policy_only, no_tokens = policies["full_ub"], policies["policy_only"], policies["no_tokens"]
     print(f"all world-model parts (projector + Psi + readout) vs policy_only: "
           f"{trainable(full) / trainable(policy_only) - 1:+.2%}  (goal < 2%)")
-    print(f"the same plus the {full.action_head.future_tokens.numel():,d} future-token values, vs no_tokens: "
+    print(f"the same plus the {full.model.action_head.future_tokens.numel():,d} future-token values, "
+          "vs no_tokens: "
           f"{trainable(full) / trainable(no_tokens) - 1:+.2%}")
     print(f"global alignment parts only (FLARE) vs policy_only: "
           f"{trainable(policies['global']) / trainable(policy_only) - 1:+.2%}")
-    ema = sum(p.numel() for p in full.target_encoder.parameters())
-    print(f"not trained, not used at inference: EMA target copy {ema:,d} values (stored in checkpoints for resume)")
+    ema = sum(p.numel() for p in full.model.target_encoder.parameters())
+    print(f"not trained, not used at inference: EMA target copy {ema:,d} values "
+          "(stored in checkpoints for resume)")
 
     print("\n# predict_action_chunk latency, batch 1")
     latency = interleaved_medians({
@@ -162,15 +170,19 @@ def main() -> None:
     full.config.rationales = True
     for name, value in latency.items():
         print(f"{name:22s} {value * 1e3:8.2f} ms")
-    print(f"rationales on / off          : {latency['full, rationales on'] / latency['full, rationales off']:.3f}x  (goal <= 1.02x)")
-    print(f"rationales read / off        : {latency['full, rationales read'] / latency['full, rationales off']:.3f}x  "
+    off = latency["full, rationales off"]
+    print(f"rationales on / off          : {latency['full, rationales on'] / off:.3f}x  (goal <= 1.02x)")
+    print(f"rationales read / off        : {latency['full, rationales read'] / off:.3f}x  "
           "(decoded into words every chunk, as with --policy.rationale_dir)")
-    print(f"full (rationales on) / policy_only: {latency['full, rationales on'] / latency['policy_only']:.3f}x  (goal <= 1.02x)")
-    print(f"policy_only / no_tokens      : {latency['policy_only'] / latency['no_tokens']:.3f}x  (cost of carrying M future tokens)")
+    print(f"full (rationales on) / policy_only: "
+          f"{latency['full, rationales on'] / latency['policy_only']:.3f}x  (goal <= 1.02x)")
+    print(f"policy_only / no_tokens      : {latency['policy_only'] / latency['no_tokens']:.3f}x  "
+          "(cost of carrying M future tokens)")
 
     print(f"\n# Training step (forward + backward + AdamW + EMA update), batch {args.batch}")
     steps = interleaved_medians(
-        {name: train_step_fn(p, batch_for(p, args.batch, args.image, True)) for name, p in policies.items()}, args.repeats
+        {name: train_step_fn(p, batch_for(p, args.batch, args.image, True)) for name, p in policies.items()},
+        args.repeats,
     )
     for name, value in steps.items():
         print(f"{name:12s} {value * 1e3:8.1f} ms")

@@ -12,8 +12,8 @@ could accumulate state or blow up over time:
 
 Every `--report-every` seconds it prints the resident memory (RSS, after gc), the instruction-cache size and
 the window's mean losses and MGDA weights. After `--warmup` reports it takes the RSS as the baseline; at the
-end it fails (exit code 1) if the RSS grew by more than `--max-growth-mb`, if a loss was ever non-finite, or if
-the cache exceeded its bound. Usage:
+end it fails (exit code 1) if the RSS grew by more than `--max-growth-mb`, if a loss was ever non-finite, or
+if the cache exceeded its bound. Usage:
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/soak.py --minutes 30 [--csv soak.csv]
 """
@@ -52,7 +52,8 @@ def build_policy(args) -> AWMVLAPolicy:
         BOX: PolicyFeature(FeatureType.STATE, (OBJECTS, 4)),
     }
     config = AWMVLAConfig(
-        device="cpu", input_features=inputs, output_features={"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
+        device="cpu", input_features=inputs,
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
         hidden_dim=args.width, num_heads=4, cnn_channels=(16, 32), num_vl_queries=16, num_future_tokens=16,
         dit_layers=4, alignment_layer=3, chunk_size=8, n_action_steps=4, future_offset=8,
         instruction_cache_size=args.cache_size, scheduler_warmup_steps=50, scheduler_decay_steps=100_000,
@@ -76,10 +77,12 @@ class Batches:
         if draw < 0.35:
             return RECURRING[int(draw * 100) % len(RECURRING)]
         self.counter += 1
-        return f"move object {self.counter} {self.counter % 7} steps to the left of marker {self.counter * 31 % 997}"
+        return (f"move object {self.counter} {self.counter % 7} steps "
+                f"to the left of marker {self.counter * 31 % 997}")
 
     def __call__(self, step: int) -> dict:
-        b, h, chunk, g = self.batch_size, self.config.image_features[IMAGE].shape[1], self.config.chunk_size, self.g
+        b, chunk, g = self.batch_size, self.config.chunk_size, self.g
+        h = self.config.image_features[IMAGE].shape[1]
         future_pad = torch.rand(b, generator=g) < 0.2
         if step % 25 == 0:
             future_pad[:] = True  # a whole batch past the episode ends
@@ -112,7 +115,9 @@ def rss_mb() -> float:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--minutes", type=float, default=10.0, help="wall-clock length of the run")
     parser.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (0: no limit)")
     parser.add_argument("--batch", type=int, default=8)
@@ -122,8 +127,10 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--report-every", type=float, default=30.0, help="seconds between reports")
     parser.add_argument("--warmup", type=int, default=2, help="reports before the RSS baseline is taken")
-    parser.add_argument("--max-growth-mb", type=float, default=40.0, help="RSS growth after warm-up that fails the run")
-    parser.add_argument("--csv", default=None, help="also append every report to this CSV file (flushed each row)")
+    parser.add_argument("--max-growth-mb", type=float, default=40.0,
+                        help="RSS growth after warm-up that fails the run")
+    parser.add_argument("--csv", default=None,
+                        help="also append every report to this CSV file (flushed each row)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -141,10 +148,11 @@ def main() -> int:
     tracker = MetricsTracker(args.batch, 10_000, 10, meters, accelerator=accelerator)
     params = sum(p.numel() for p in policy.get_optim_params())
     print(f"soak: {params / 1e6:.2f}M trainable parameters, batch {args.batch}, {args.image}px, "
-          f"{args.threads} thread(s), instruction cache bound {args.cache_size}, {args.minutes:g} min", flush=True)
+          f"{args.threads} thread(s), instruction cache bound {args.cache_size}, {args.minutes:g} min",
+          flush=True)
 
     writer = None
-    csv_file = open(args.csv, "a", newline="") if args.csv else None  # noqa: SIM115 (kept open for the whole run)
+    csv_file = open(args.csv, "a", newline="") if args.csv else None
     header = ["elapsed_s", "step", "rss_mb", "cache", "loss", "loss_fm", "loss_align", "loss_obj",
               "weight_fm", "weight_align", "weight_obj", "step_s"]
     print(" ".join(f"{h:>11}" for h in header), flush=True)
@@ -155,20 +163,23 @@ def main() -> int:
     baseline = None
     cache_overflow = False
     try:
-        while time.perf_counter() - start < args.minutes * 60 and (not args.max_steps or step < args.max_steps):
+        while (time.perf_counter() - start < args.minutes * 60
+               and (not args.max_steps or step < args.max_steps)):
             t0 = time.perf_counter()
-            tracker, info = update_policy(tracker, policy, batches(step), optimizer, config.optimizer_grad_clip_norm,
-                                          accelerator, lr_scheduler=scheduler)
+            tracker, info = update_policy(tracker, policy, batches(step), optimizer,
+                                          config.optimizer_grad_clip_norm, accelerator,
+                                          lr_scheduler=scheduler)
             window["step_s"].append(time.perf_counter() - t0)
             loss = tracker.loss.val
             non_finite += not math.isfinite(loss) or not all(math.isfinite(v) for v in info.values())
             window["loss"].append(loss)
             for key in header[5:11]:
                 window[key].append(info.get(key, float("nan")))
-            cache_overflow |= len(policy.instructions) > config.instruction_cache_size
+            cache_overflow |= len(policy.model.instructions) > config.instruction_cache_size
             if step % 20 == 0:  # eval-mode inference with the action queue, as lerobot-eval runs it
                 inference = batches(step)
-                observation = {IMAGE: inference[IMAGE][:2, 0], "observation.state": inference["observation.state"][:2, 0],
+                observation = {IMAGE: inference[IMAGE][:2, 0],
+                               "observation.state": inference["observation.state"][:2, 0],
                                "task": inference["task"][:2]}
                 policy.reset()
                 with torch.no_grad():
@@ -180,13 +191,14 @@ def main() -> int:
             now = time.perf_counter()
             if now - last_report >= args.report_every:
                 last_report = now
-                row = [now - start, step, rss_mb(), len(policy.instructions)]
+                row = [now - start, step, rss_mb(), len(policy.model.instructions)]
                 row += [sum(window[k]) / len(window[k]) for k in header[4:]]
                 window.clear()
                 reports.append(row)
                 if len(reports) == args.warmup:
                     baseline = row[2]
-                print(" ".join(f"{v:>11.4g}" if isinstance(v, float) else f"{v:>11}" for v in row), flush=True)
+                print(" ".join(f"{v:>11.4g}" if isinstance(v, float) else f"{v:>11}" for v in row),
+                      flush=True)
                 if csv_file is not None:
                     if writer is None:
                         writer = csv.writer(csv_file)
@@ -201,8 +213,10 @@ def main() -> int:
     final = rss_mb()
     growth = final - baseline if baseline is not None else float("nan")
     print(f"soak: {step} steps in {time.perf_counter() - start:.0f} s; instructions seen: "
-          f"{batches.counter + len(RECURRING) + 1} distinct, cache holds {len(policy.instructions)} (bound {args.cache_size})")
-    print(f"soak: RSS baseline {baseline if baseline is not None else float('nan'):.1f} MiB (after {args.warmup} reports), "
+          f"{batches.counter + len(RECURRING) + 1} distinct, "
+          f"cache holds {len(policy.model.instructions)} (bound {args.cache_size})")
+    print(f"soak: RSS baseline {baseline if baseline is not None else float('nan'):.1f} MiB "
+          f"(after {args.warmup} reports), "
           f"final {final:.1f} MiB, growth {growth:+.1f} MiB; non-finite losses/actions: {non_finite}")
     failures = []
     if baseline is None:

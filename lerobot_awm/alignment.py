@@ -1,9 +1,10 @@
-"""Global future-latent alignment (FLARE): projector, target centring, masked cosine loss, and the EMA target rule.
+"""Global future-latent alignment (FLARE): projector, target centring, masked cosine loss, and the EMA
+target rule.
 
-Measured here (README, "Measured here"): the raw EMA targets are dominated by what every frame shares (the
-Q-former queries), so a constant prediction already reached a cosine of 0.97 and the alignment taught nothing.
-The targets are therefore centred with a running mean before the cosine (as DINO centres its teacher), which
-leaves what tells one future from another; `target_spread` monitors the collapse (python -m lerobot_awm.diagnose).
+The raw EMA targets are dominated by what every frame shares (the Q-former queries): a constant prediction
+scores a cosine close to 1 against them, and the alignment would teach nothing. They are therefore centred
+with a running mean before the cosine (as DINO centres its teacher), which leaves what tells one future from
+another; `target_spread` monitors the collapse (logged in training, and by python -m lerobot_awm.diagnose).
 """
 
 from __future__ import annotations

@@ -9,19 +9,19 @@ Weights (`model.safetensors`)
     policy that is partly randomly initialised: a silent wrong policy. Files written before the digest
     existed carry none and get the structural checks only.
 
-`config.json` from another version of the plugin (checked by `AWMVLAPolicy.from_pretrained`, which LeRobot calls
-for every pretrained checkpoint: --policy.path in lerobot-eval / lerobot-train, resume, the Python API)
-    * A field this version does not know (written by a newer plugin) is an error naming the field: its meaning is
-      unknown here, so no guess is made; upgrade the plugin. (Where LeRobot's CLI parses the file itself first,
-      e.g. `lerobot-eval --policy.path`, draccus' own error comes first: "The fields `...` are not valid for
-      AWMVLAConfig".)
-    * A field missing from the file (written by an older plugin) takes its default; every field added after the
-      first version is listed in `ADDED_FIELDS` with why its default reproduces what versions without it did, and
-      a warning names the missing ones. Fields that change the architecture cannot be silently wrong: the strict
-      weight check above refuses the mismatch. A missing field that every version writes means the file is
-      incomplete: an error.
-    * Fields are never removed without an alias: a renamed field keeps its old name as a deprecated config field
-      (default None) listed in `RENAMED_FIELDS`, whose value `apply_field_aliases` (run by the config's
+`config.json` from another version of the plugin (checked by `AWMVLAPolicy.from_pretrained`, which LeRobot
+calls for every pretrained checkpoint: --policy.path in lerobot-eval / lerobot-train, resume, the Python API)
+    * A field this version does not know (written by a newer plugin) is an error naming the field: its meaning
+      is unknown here, so no guess is made; upgrade the plugin. (Where LeRobot's CLI parses the file itself
+      first, e.g. `lerobot-eval --policy.path`, draccus' own error comes first: "The fields `...` are not
+      valid for AWMVLAConfig".)
+    * A field missing from the file (written by an older plugin) takes its default; every field added after
+      the first version is listed in `ADDED_FIELDS` with why its default reproduces what versions without it
+      did, and a warning names the missing ones. Fields that change the architecture cannot be silently wrong:
+      the strict weight check above refuses the mismatch. A missing field that every version writes means the
+      file is incomplete: an error.
+    * Fields are never removed without an alias: a renamed field keeps its old name as a deprecated config
+      field (default None) listed in `RENAMED_FIELDS`, whose value `apply_field_aliases` (run by the config's
       __post_init__) moves to the new name; a removed field stays as a deprecated field listed in
       `REMOVED_FIELDS` with the only value whose behaviour was kept, any other value being an error.
     Fields of LeRobot's base `PreTrainedConfig` follow LeRobot's own rules.
@@ -44,11 +44,12 @@ logger = logging.getLogger(__name__)
 
 DIGEST_KEY = "awm_vla.sha256"
 
-# Old name -> new name. The old name stays a field of AWMVLAConfig (`old: T | None = None`, "deprecated: use new").
+# Old name -> new name. The old name stays a field of AWMVLAConfig (`old: T | None = None`,
+# "deprecated: use new").
 RENAMED_FIELDS: dict[str, str] = {}
 
-# Removed field -> (the value whose behaviour this version still implements, why it was removed). The field stays
-# in AWMVLAConfig as `name: T | None = None` so that old files still parse.
+# Removed field -> (the value whose behaviour this version still implements, why it was removed). The field
+# stays in AWMVLAConfig as `name: T | None = None` so that old files still parse.
 REMOVED_FIELDS: dict[str, tuple[Any, str]] = {}
 
 # The plugin's own fields of the first version (commit 7d85dae): every config.json written by any version has
@@ -58,13 +59,14 @@ FIRST_VERSION_FIELDS = frozenset({
     "pretrained_vision_model", "cnn_channels", "language_model_path", "max_instruction_tokens",
     "instruction_cache_size", "hidden_dim", "num_heads", "mlp_ratio", "fuser_layers", "qformer_layers",
     "num_vl_queries", "dit_layers", "num_future_tokens", "alignment_layer", "dropout", "num_inference_steps",
-    "time_sampling_alpha", "time_sampling_beta", "time_sampling_scale", "time_sampling_offset", "global_alignment",
-    "future_offset", "loss_weighting", "global_alignment_weight", "ema_decay", "optimizer_lr", "optimizer_betas",
-    "optimizer_eps", "optimizer_weight_decay", "optimizer_grad_clip_norm", "scheduler_warmup_steps",
-    "scheduler_decay_steps", "scheduler_decay_lr",
+    "time_sampling_alpha", "time_sampling_beta", "time_sampling_scale", "time_sampling_offset",
+    "global_alignment", "future_offset", "loss_weighting", "global_alignment_weight", "ema_decay",
+    "optimizer_lr", "optimizer_betas", "optimizer_eps", "optimizer_weight_decay", "optimizer_grad_clip_norm",
+    "scheduler_warmup_steps", "scheduler_decay_steps", "scheduler_decay_lr",
 })
 
-# Field added later -> why its default reproduces what versions without it did. Add an entry with every new field.
+# Field added later -> why its default reproduces what versions without it did. Add an entry with every new
+# field.
 ADDED_FIELDS: dict[str, str] = {
     # Added with object-centric alignment and MGDA (commit 718f1f1); before, neither existed.
     "object_alignment": "None turns it on only for datasets with observation.objects.*; a checkpoint trained "
@@ -103,7 +105,7 @@ def add_digest(model_file: str | os.PathLike) -> None:
     model_file = Path(model_file)
     with safe_open(str(model_file), framework="pt") as f:
         metadata = dict(f.metadata() or {})
-        tensors = {name: f.get_tensor(name) for name in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+        tensors = {name: f.get_tensor(name) for name in f.keys()}
     metadata.setdefault("format", "pt")
     metadata[DIGEST_KEY] = tensor_digest(tensors)
     fd, tmp = tempfile.mkstemp(prefix=".model-", suffix=".safetensors", dir=model_file.parent)
@@ -123,7 +125,9 @@ def _tied_duplicates(state: dict[str, torch.Tensor]) -> set[str]:
     for name, tensor in state.items():
         if tensor.device.type == "meta" or tensor.numel() == 0:
             continue
-        key = (tensor.untyped_storage().data_ptr(), tensor.storage_offset(), tuple(tensor.shape), tensor.dtype)
+        key = (
+            tensor.untyped_storage().data_ptr(), tensor.storage_offset(), tuple(tensor.shape), tensor.dtype
+        )
         if key in seen:
             duplicates.add(name)
         else:
@@ -150,7 +154,7 @@ def load_verified_state_dict(model: nn.Module, model_file: str | os.PathLike, de
     try:
         with safe_open(str(model_file), framework="pt", device=device) as f:
             metadata = f.metadata() or {}
-            tensors = {name: f.get_tensor(name) for name in f.keys()}  # noqa: SIM118
+            tensors = {name: f.get_tensor(name) for name in f.keys()}
     except (SafetensorError, OSError, RuntimeError, ValueError) as error:
         raise CheckpointError(
             f"awm_vla checkpoint: {model_file} is not a readable safetensors file (truncated or corrupted: "
@@ -161,7 +165,8 @@ def load_verified_state_dict(model: nn.Module, model_file: str | os.PathLike, de
     if expected_digest is not None and tensor_digest(tensors) != expected_digest:
         raise CheckpointError(
             f"awm_vla checkpoint: the tensors in {model_file} do not match the digest saved with them "
-            f"(`{DIGEST_KEY}` in its metadata): the file was corrupted after saving. Re-download or re-save it."
+            f"(`{DIGEST_KEY}` in its metadata): the file was corrupted after saving. "
+            "Re-download or re-save it."
         )
 
     state = model.state_dict()
@@ -177,13 +182,20 @@ def load_verified_state_dict(model: nn.Module, model_file: str | os.PathLike, de
     if unexpected:
         problems.append(f"unexpected tensors {_listing(unexpected)}")
     if wrong_shape:
-        shown = ", ".join(f"`{n}` {got} in the file vs {want} from the config" for n, (got, want) in sorted(wrong_shape.items())[:5])
-        problems.append(f"shape mismatches {shown}" + (f" and {len(wrong_shape) - 5} more" if len(wrong_shape) > 5 else ""))
+        shown = ", ".join(
+            f"`{n}` {got} in the file vs {want} from the config"
+            for n, (got, want) in sorted(wrong_shape.items())[:5]
+        )
+        problems.append(
+            f"shape mismatches {shown}"
+            + (f" and {len(wrong_shape) - 5} more" if len(wrong_shape) > 5 else "")
+        )
     if problems:
         raise CheckpointError(
-            f"awm_vla checkpoint: {model_file} does not hold the policy its config.json describes ({'; '.join(problems)}). "
-            "config.json and model.safetensors must come from the same save; a partial load would leave parts of "
-            "the policy randomly initialised."
+            f"awm_vla checkpoint: {model_file} does not hold the policy its config.json describes "
+            f"({'; '.join(problems)}). "
+            "config.json and model.safetensors must come from the same save; a partial load would leave "
+            "parts of the policy randomly initialised."
         )
     model.load_state_dict({k: v for k, v in tensors.items()}, strict=False)  # completeness checked above
 
@@ -217,32 +229,38 @@ def check_config_file(config_file: str | os.PathLike, config_cls) -> None:
     except (OSError, ValueError) as error:
         raise CheckpointError(f"awm_vla checkpoint: cannot read {config_file} as JSON ({error}).") from error
     if not isinstance(raw, dict):
-        raise CheckpointError(f"awm_vla checkpoint: {config_file} holds a {type(raw).__name__}; expected a JSON object.")
+        raise CheckpointError(
+            f"awm_vla checkpoint: {config_file} holds a {type(raw).__name__}; expected a JSON object."
+        )
     known = {f.name for f in dataclasses.fields(config_cls) if f.init} | {"type"}
     unknown = set(raw) - known
     if unknown:
         raise CheckpointError(
             f"awm_vla checkpoint: {config_file} has field(s) {_listing(unknown)} that this version of "
-            f"lerobot_policy_awm_vla ({_plugin_version()}) does not know: it was written by a newer version. Upgrade "
-            "the plugin (pip install -U lerobot_policy_awm_vla); the fields are not ignored, their meaning is unknown here."
+            f"lerobot_policy_awm_vla ({_plugin_version()}) does not know: it was written by a newer version. "
+            "Upgrade the plugin (pip install -U lerobot_policy_awm_vla); the fields are not ignored, their "
+            "meaning is unknown here."
         )
     missing = _own_field_names(config_cls) - set(raw)
     incomplete = missing & FIRST_VERSION_FIELDS
     if incomplete:
         raise CheckpointError(
-            f"awm_vla checkpoint: {config_file} lacks field(s) {_listing(incomplete)}, which every version of the "
-            "plugin writes: the file is incomplete or was edited. Restore it from the checkpoint."
+            f"awm_vla checkpoint: {config_file} lacks field(s) {_listing(incomplete)}, which every version "
+            "of the plugin writes: the file is incomplete or was edited. Restore it from the checkpoint."
         )
     older = sorted(missing & set(ADDED_FIELDS))
     if older:
         logger.warning(
-            "awm_vla checkpoint: %s was written by an older plugin version; missing field(s) take their defaults, "
-            "which reproduce it: %s", config_file, "; ".join(f"{name} ({ADDED_FIELDS[name]})" for name in older),
+            "awm_vla checkpoint: %s was written by an older plugin version; missing field(s) take their "
+            "defaults, which reproduce it: %s",
+            config_file,
+            "; ".join(f"{name} ({ADDED_FIELDS[name]})" for name in older),
         )
 
 
 def apply_field_aliases(config) -> None:
-    """Run by AWMVLAConfig.__post_init__: renamed fields move to their new name; removed fields are checked."""
+    """Run by AWMVLAConfig.__post_init__: renamed fields move to their new name; removed fields are
+    checked."""
     for old, new in RENAMED_FIELDS.items():
         value = getattr(config, old, None)
         if value is None:
@@ -250,7 +268,10 @@ def apply_field_aliases(config) -> None:
         default = next(f for f in dataclasses.fields(config) if f.name == new).default
         current = getattr(config, new)
         if current != default and current != value:
-            raise ValueError(f"awm_vla config: `{old}` (the old name of `{new}`) = {value!r} conflicts with `{new}` = {current!r}; set only `{new}`.")
+            raise ValueError(
+                f"awm_vla config: `{old}` (the old name of `{new}`) = {value!r} conflicts with "
+                f"`{new}` = {current!r}; set only `{new}`."
+            )
         logger.warning("awm_vla config: `%s` was renamed `%s`; using %r for `%s`.", old, new, value, new)
         setattr(config, new, value)
         setattr(config, old, None)
@@ -261,3 +282,21 @@ def apply_field_aliases(config) -> None:
                 f"awm_vla config: `{name}` = {value!r}, a field this version removed ({why}); only {kept!r} "
                 "(the behaviour that was kept) can be loaded."
             )
+
+
+def checkpoint_config_file(name_or_path, kwargs: dict) -> str | None:
+    """The checkpoint's config.json on disk (a local directory, or the hub's cached copy), or None if
+    unavailable (LeRobot's loader then reports the missing file itself)."""
+    if os.path.isdir(name_or_path):
+        path = os.path.join(name_or_path, "config.json")
+        return path if os.path.isfile(path) else None
+    try:
+        from huggingface_hub import hf_hub_download
+
+        return hf_hub_download(
+            repo_id=str(name_or_path), filename="config.json", revision=kwargs.get("revision"),
+            cache_dir=kwargs.get("cache_dir"), token=kwargs.get("token"),
+            local_files_only=kwargs.get("local_files_only", False),
+        )
+    except Exception:
+        return None

@@ -25,64 +25,82 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from lerobot.envs.utils import preprocess_observation
 from lerobot.policies.factory import make_pre_post_processors
 
 from .configuration_awm_vla import camera_name
 from .envs.suites import parse_suite_spec
 from .files import write_json_atomically
+from .inputs import TASK
+from .metrics import motion_metrics
 from .modeling_awm_vla import AWMVLAPolicy
 from .rationale import draw_rationale
 
 
 def _policy_batch(obs: dict, instruction: str, preprocessor) -> dict:
     batch = preprocess_observation({k: v for k, v in obs.items() if k in ("pixels", "agent_pos")})
-    batch["task"] = [instruction]
+    batch[TASK] = [instruction]
     return preprocessor(batch)
 
 
-def _perturbation_faithfulness(policy: AWMVLAPolicy, batch: dict, scale: float, draws: int, generator: torch.Generator) -> list[float]:
+def _perturbation_faithfulness(
+    policy: AWMVLAPolicy, batch: dict, scale: float, draws: int, generator: torch.Generator
+) -> list[float]:
     """Cosines between the change of the predicted gripper displacement and of the summed gripper actions."""
-    head = policy.action_head
-    original = head.future_tokens.data.clone()
-    noise = torch.randn(1, policy.config.chunk_size, policy.config.action_feature.shape[0], generator=generator)
-    base_actions = policy.predict_action_chunk(batch, noise=noise)[0, : policy.config.n_action_steps, :3].sum(0)
+    cfg = policy.config
+    noise = torch.randn(1, cfg.chunk_size, cfg.action_feature.shape[0], generator=generator)
+    base_actions = policy.predict_action_chunk(batch, noise=noise)[0, : cfg.n_action_steps, :3].sum(0)
     base = policy.last_rationale[0]["objects"][0]
     base_motion = np.subtract(base["position_future"], base["position_now"])
     cosines = []
-    try:
-        for _ in range(draws):
-            head.future_tokens.data = original + scale * torch.randn(original.shape, generator=generator)
-            actions = policy.predict_action_chunk(batch, noise=noise)[0, : policy.config.n_action_steps, :3].sum(0)
-            gripper = policy.last_rationale[0]["objects"][0]
-            d_rationale = np.subtract(gripper["position_future"], gripper["position_now"]) - base_motion
-            d_action = (actions - base_actions).numpy()
-            denominator = np.linalg.norm(d_rationale) * np.linalg.norm(d_action)
-            if denominator > 1e-9:
-                cosines.append(float(d_rationale @ d_action / denominator))
-    finally:
-        head.future_tokens.data = original
+    for _ in range(draws):
+        offset = scale * torch.randn(
+            1, cfg.num_future_tokens, cfg.hidden_dim, generator=generator
+        )  # (1, M, D)
+        actions = policy.predict_action_chunk(batch, noise=noise, future_token_offset=offset)
+        gripper = policy.last_rationale[0]["objects"][0]
+        d_rationale = np.subtract(gripper["position_future"], gripper["position_now"]) - base_motion
+        d_action = (actions[0, : cfg.n_action_steps, :3].sum(0) - base_actions).numpy()
+        denominator = np.linalg.norm(d_rationale) * np.linalg.norm(d_action)
+        if denominator > 1e-9:
+            cosines.append(float(d_rationale @ d_action / denominator))
     return cosines
 
 
-def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode_length: int | None,
-            perturbation: float, draws: int, seed: int) -> dict:
+def explain(
+    policy_path: str,
+    suite_spec: str,
+    episodes: int,
+    out: Path,
+    episode_length: int | None,
+    perturbation: float,
+    draws: int,
+    seed: int,
+) -> dict:
     policy = AWMVLAPolicy.from_pretrained(policy_path)
     if not policy.explains:
-        raise ValueError(f"{policy_path}: this checkpoint has no object alignment, so it gives no rationales.")
+        raise ValueError(
+            f"{policy_path}: this checkpoint has no object alignment, so it gives no rationales."
+        )
     policy.config.device = "cpu"
     preprocessor, postprocessor = make_pre_post_processors(policy.config, pretrained_path=policy_path)
     suite, tasks = parse_suite_spec(suite_spec)
     horizon = policy.config.future_offset
     threshold = policy.config.rationale_move_threshold
-    cameras = [camera_name(k) for k in policy.box_cameras]
+    cameras = [camera_name(k) for k in policy.config.box_camera_keys()]
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)  # the flow-matching noise: reruns give the same rollouts
     out.mkdir(parents=True, exist_ok=True)
 
-    moved_correct, moved_total, really_moved, direction_cosines, destination_errors, faithfulness = 0, 0, 0, [], [], []
-    successes = []
+    scored = {
+        "real_now": [],
+        "real_future": [],
+        "predicted_now": [],
+        "predicted_future": [],
+        "present": [],
+        "said": [],
+    }
+    faithfulness, successes = [], []
     for episode in range(episodes):
         task = tasks[episode % len(tasks)]
         image_size = next(iter(policy.config.image_features.values())).shape[-1]  # render what the policy saw
@@ -96,7 +114,7 @@ def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode
         done = False
         while not done:
             batch = _policy_batch(obs, env.task_description, preprocessor)
-            new_chunk = len(policy._action_queue) == 0
+            new_chunk = policy.needs_new_chunk
             with torch.inference_mode():
                 action = policy.select_action(batch)
             if new_chunk:
@@ -120,55 +138,82 @@ def explain(policy_path: str, suite_spec: str, episodes: int, out: Path, episode
             start, end = record["step"], min(record["step"] + horizon, len(poses) - 1)
             now, present = poses[start]
             future = poses[end][0]
-            for k, obj in enumerate(record["rationale"]["objects"]):
-                if present[k] < 0.5:
-                    continue
-                real = future[k] - now[k]
-                really_moves = float(np.linalg.norm(real)) > threshold
-                moved_correct += int(obj["moves"] == really_moves)
-                moved_total += 1
-                really_moved += int(really_moves)
-                destination_errors.append(float(np.linalg.norm(np.asarray(obj["position_future"]) - future[k])))
-                if really_moves:
-                    predicted = np.subtract(obj["position_future"], obj["position_now"])
-                    norm = np.linalg.norm(predicted) * np.linalg.norm(real)
-                    direction_cosines.append(float(predicted @ real / norm) if norm > 1e-9 else 0.0)
+            objects = record["rationale"]["objects"]
+            for name, values in (
+                ("real_now", now),
+                ("real_future", future),
+                ("present", present >= 0.5),
+                ("predicted_now", [o["position_now"] for o in objects]),
+                ("predicted_future", [o["position_future"] for o in objects]),
+                ("said", [o["moves"] for o in objects]),
+            ):
+                scored[name].append(np.asarray(values))
             record["real_displacement"] = (future - now).round(4).tolist()
-        write_json_atomically(out / f"rationales_{episode:03d}.json", {"task": task, "success": success, "chunks": records})
+        write_json_atomically(
+            out / f"rationales_{episode:03d}.json", {"task": task, "success": success, "chunks": records}
+        )
         if frames:
             from PIL import Image
 
             strip = np.concatenate(frames[:8], axis=1)
             Image.fromarray(strip).save(out / f"rationale_{episode:03d}.png")
 
+    arrays = {name: np.stack(values) for name, values in scored.items()}  # (chunks, K, ...)
+    motion = motion_metrics(
+        arrays["real_now"],
+        arrays["real_future"],
+        arrays["predicted_now"],
+        arrays["predicted_future"],
+        arrays["present"],
+        threshold,
+        said_moves=arrays["said"],
+    )
     metrics = {
-        "policy": str(policy_path), "suite": suite_spec, "episodes": episodes, "success_rate": float(np.mean(successes)),
-        "moving_object_accuracy": moved_correct / max(moved_total, 1), "objects_scored": moved_total,
-        "moving_object_majority_baseline": max(really_moved, moved_total - really_moved) / max(moved_total, 1),
-        "direction_cosine": float(np.mean(direction_cosines)) if direction_cosines else None,
-        "moving_objects_scored": len(direction_cosines),
-        "destination_error_m": float(np.mean(destination_errors)) if destination_errors else None,
+        "policy": str(policy_path),
+        "suite": suite_spec,
+        "episodes": episodes,
+        "success_rate": float(np.mean(successes)),
+        **motion,
         "faithfulness_cosine": float(np.mean(faithfulness)) if faithfulness else None,
-        "faithfulness_draws": len(faithfulness), "horizon": horizon, "move_threshold_m": threshold,
+        "faithfulness_draws": len(faithfulness),
+        "horizon": horizon,
     }
     write_json_atomically(out / "metrics.json", metrics)
     return metrics
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--policy-path", required=True, help="checkpoint directory (pretrained_model)")
     parser.add_argument("--suite", required=True, help="suite spec, e.g. metaworld:button-press-topdown")
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--episode-length", type=int, default=None)
-    parser.add_argument("--perturbation", type=float, default=0.5, help="std of the noise added to the future tokens")
-    parser.add_argument("--draws", type=int, default=4, help="perturbations per chunk for faithfulness (0: skip)")
-    parser.add_argument("--seed", type=int, default=1000,
-                        help="first evaluation seed (lerobot-eval's default --seed is 1000: the same scenes)")
+    parser.add_argument(
+        "--perturbation", type=float, default=0.5, help="std of the noise added to the future tokens"
+    )
+    parser.add_argument(
+        "--draws", type=int, default=4, help="perturbations per chunk for faithfulness (0: skip)"
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=1000,
+        help="first evaluation seed (lerobot-eval's default --seed is 1000: the same scenes)",
+    )
     parser.add_argument("--out", type=Path, default=Path("outputs/explain"))
     args = parser.parse_args()
-    metrics = explain(args.policy_path, args.suite, args.episodes, args.out, args.episode_length,
-                      args.perturbation, args.draws, args.seed)
+    metrics = explain(
+        args.policy_path,
+        args.suite,
+        args.episodes,
+        args.out,
+        args.episode_length,
+        args.perturbation,
+        args.draws,
+        args.seed,
+    )
     print(json.dumps(metrics, indent=1))
 
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 
 def write_json_atomically(path: Path, data) -> str:
-    """Write `data` as indented JSON to a sibling temporary file, then rename it over `path`; returns the text."""
+    """Write `data` as indented JSON to a sibling temporary file, then rename it over `path`; returns the
+    text."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(data, indent=1)

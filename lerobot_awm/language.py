@@ -56,9 +56,19 @@ class InstructionEmbedder:
     @torch.no_grad()
     def _encode(self, texts: list[str]) -> list[Tensor]:
         for text in texts:
-            if len(self.tokenizer.tokenize(text)) > self.max_tokens - 2:
-                logger.warning("Instruction longer than max_instruction_tokens=%d is truncated: %r", self.max_tokens, text)
-        tokens = self.tokenizer(texts, padding=True, truncation=True, max_length=self.max_tokens, return_tensors="pt")
+            if not text:
+                logger.warning(
+                    "awm_vla: empty `task` (instruction); the policy is conditioned on the empty text."
+                )
+            elif len(self.tokenizer.tokenize(text)) > self.max_tokens - 2:
+                logger.warning(
+                    "Instruction longer than max_instruction_tokens=%d is truncated: %r",
+                    self.max_tokens,
+                    text,
+                )
+        tokens = self.tokenizer(
+            texts, padding=True, truncation=True, max_length=self.max_tokens, return_tensors="pt"
+        )
         hidden = self.model(**tokens).last_hidden_state.float()  # (N, T, E)
         lengths = tokens["attention_mask"].sum(dim=1)
         return [hidden[i, : lengths[i]].clone() for i in range(len(texts))]

@@ -10,7 +10,9 @@ from torch import Tensor, nn
 
 def mlp(dim: int, ratio: float, dropout: float) -> nn.Sequential:
     hidden = int(dim * ratio)
-    return nn.Sequential(nn.Linear(dim, hidden), nn.GELU(approximate="tanh"), nn.Dropout(dropout), nn.Linear(hidden, dim))
+    return nn.Sequential(
+        nn.Linear(dim, hidden), nn.GELU(approximate="tanh"), nn.Dropout(dropout), nn.Linear(hidden, dim)
+    )
 
 
 class SelfAttentionBlock(nn.Module):
@@ -46,7 +48,9 @@ class QFormerBlock(nn.Module):
         h = self.self_block_norm(queries)  # (B, Q, D)
         queries = queries + self.self_attn(h, h, h, need_weights=False)[0]
         h, ctx = self.cross_norm(queries), self.context_norm(context)  # (B, Q, D), (B, N, D)
-        queries = queries + self.cross_attn(h, ctx, ctx, key_padding_mask=context_padding_mask, need_weights=False)[0]
+        queries = queries + self.cross_attn(
+            h, ctx, ctx, key_padding_mask=context_padding_mask, need_weights=False
+        )[0]
         return queries + self.mlp(self.mlp_norm(queries))
 
 
@@ -60,7 +64,9 @@ class TimestepEmbedding(nn.Module):
 
     def forward(self, time: Tensor) -> Tensor:  # (B,) -> (B, D)
         half = self.frequency_dim // 2
-        freqs = torch.exp(-math.log(10_000.0) * torch.arange(half, device=time.device, dtype=torch.float32) / half)
+        freqs = torch.exp(
+            -math.log(10_000.0) * torch.arange(half, device=time.device, dtype=torch.float32) / half
+        )
         angles = 1000.0 * time.float()[:, None] * freqs[None]  # (B, half)
         return self.mlp(torch.cat([angles.cos(), angles.sin()], dim=-1))
 
@@ -86,7 +92,9 @@ class AdaLNDiTBlock(nn.Module):
 
     def forward(self, x: Tensor, time_embedding: Tensor, context: Tensor) -> Tensor:
         """x: (B, S, D) sequence; time_embedding: (B, D); context: (B, Q, D) vision-language tokens."""
-        shift1, scale1, gate1, shift2, scale2, gate2 = self.modulation(time_embedding).unsqueeze(1).chunk(6, dim=-1)
+        shift1, scale1, gate1, shift2, scale2, gate2 = (
+            self.modulation(time_embedding).unsqueeze(1).chunk(6, dim=-1)
+        )
         h = self.norm1(x) * (1 + scale1) + shift1  # (B, S, D)
         if self.cross:
             ctx = self.context_norm(context)

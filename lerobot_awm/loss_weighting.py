@@ -16,9 +16,14 @@ got weight ~0.03 in a Meta-World run, hence the default "l2" normalisation, whic
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
+import torch.distributed as dist
+import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
+from .distributed import world_size
 from .mgda import min_norm_weights
 
 LOSS_WEIGHTINGS = ("fixed", "mgda", "mgda_ub")
@@ -30,13 +35,26 @@ def loss_gradients(losses: dict[str, Tensor], wrt: list[Tensor]) -> list[Tensor]
     grads = []
     for loss in losses.values():
         parts = torch.autograd.grad(loss, wrt, retain_graph=True, allow_unused=True)
-        grads.append(torch.cat([(g if g is not None else torch.zeros_like(w)).flatten() for g, w in zip(parts, wrt, strict=True)]))
+        grads.append(
+            torch.cat(
+                [
+                    (g if g is not None else torch.zeros_like(w)).flatten()
+                    for g, w in zip(parts, wrt, strict=True)
+                ]
+            )
+        )
     return grads
 
 
-def combine_losses(losses: dict[str, Tensor], mode: str, fixed_weights: dict[str, float], *,
-                   shared_parameters: list[torch.nn.Parameter] | None = None, shared_representation: Tensor | None = None,
-                   normalize: str = "none") -> tuple[Tensor, dict[str, float]]:
+def combine_losses(
+    losses: dict[str, Tensor],
+    mode: str,
+    fixed_weights: dict[str, float],
+    *,
+    shared_parameters: list[torch.nn.Parameter] | None = None,
+    shared_representation: Tensor | None = None,
+    normalize: str = "none",
+) -> tuple[Tensor, dict[str, float]]:
     """Returns the weighted total loss and the weights used (Python floats, for logging).
 
     Under `torch.no_grad` (evaluation) or with a single loss, MGDA has nothing to balance and the fixed
@@ -57,3 +75,90 @@ def combine_losses(losses: dict[str, Tensor], mode: str, fixed_weights: dict[str
         weights = {name: len(names) * float(lam[i]) for i, name in enumerate(names)}
     total = sum(weights[name] * losses[name] for name in names)
     return total, weights
+
+
+class LossWeighting:
+    """The configured weighting (`loss_weighting`, `mgda_normalization`, fixed weights) over the objectives'
+    losses, in one process or under torch.distributed.
+
+    A loss with no valid target in the (global) batch (every future frame padding, every object absent, every
+    action padded) is a constant 0 with a zero gradient: it is left out and gets weight 0. Kept in, MGDA would
+    put all the weight on it (a zero gradient is the min-norm point) and the step would learn nothing from the
+    other losses. Under torch.distributed (world size > 1, as with accelerate/DDP) the MGDA weights are
+    computed from the gradients of the whole global batch (gathered from every process), so all processes use
+    the same weights, equal to single-process MGDA on that batch; every process must then call forward in
+    step, as DDP does.
+    """
+
+    def __init__(self, mode: str, normalize: str, fixed_weights: dict[str, float]):
+        if mode not in LOSS_WEIGHTINGS:
+            raise ValueError(f"loss_weighting: unknown mode {mode!r}; expected one of {LOSS_WEIGHTINGS}.")
+        self.mode, self.normalize, self.fixed_weights = mode, normalize, fixed_weights
+
+    def combine(
+        self,
+        losses: dict[str, Tensor],
+        has_targets: dict[str, bool],
+        shared_parameters: Callable[[], list[torch.nn.Parameter]],
+        shared_representation: Tensor,
+    ) -> tuple[Tensor, dict[str, float]]:
+        """The weighted total and every loss's weight (0.0 for those left out), as Python floats for logging.
+
+        `shared_parameters` is called for exact MGDA only; MGDA-UB differentiates `shared_representation`.
+        """
+        mgda = self.mode != "fixed" and torch.is_grad_enabled()
+        distributed = mgda and world_size() > 1
+        names = list(losses)
+        flags = torch.tensor(
+            [float(has_targets[name]) for name in names], device=shared_representation.device
+        )
+        if distributed:
+            dist.all_reduce(flags, op=dist.ReduceOp.MAX)  # a target anywhere in the global batch counts
+        active = {name: losses[name] for name, flag in zip(names, flags.tolist(), strict=True) if flag > 0}
+        if not active:  # nothing to learn from this batch: a zero loss that keeps the graph for backward
+            return sum(0.0 * value for value in losses.values()), dict.fromkeys(names, 0.0)
+        if distributed and len(active) >= 2:
+            wrt = (
+                [p for p in shared_parameters() if p.requires_grad]
+                if self.mode == "mgda"
+                else [shared_representation]
+            )
+            total, weights = combine_losses(active, "fixed", self._synchronised_weights(active, wrt))
+        else:
+            total, weights = combine_losses(
+                active,
+                self.mode,
+                self.fixed_weights,
+                shared_parameters=shared_parameters() if self.mode == "mgda" else None,
+                shared_representation=shared_representation,
+                normalize=self.normalize,
+            )
+        return total, {name: weights.get(name, 0.0) for name in names}
+
+    def _synchronised_weights(self, losses: dict[str, Tensor], wrt: list[Tensor]) -> dict[str, float]:
+        """MGDA weights from the gradients of the global batch, identical on every process.
+
+        The DDP objective is the mean over processes of each process's loss. Its gradient w.r.t. the shared
+        parameters ("mgda") is the mean of the per-process gradients (all-reduce); w.r.t. the shared
+        representation ("mgda_ub") it is the per-process gradients of each process's samples, concatenated and
+        divided by the world size (all-gather). The loss values used by the loss-based normalisations are
+        averaged the same way. The solve then runs on identical inputs everywhere.
+        """
+        names = list(losses)
+        local_grads = torch.stack(loss_gradients(losses, wrt))  # (n_losses, N)
+        world = dist.get_world_size()
+        if self.mode == "mgda":
+            dist.all_reduce(local_grads)
+            grads = local_grads / world
+        else:
+            sizes = [torch.zeros(1, dtype=torch.long, device=local_grads.device) for _ in range(world)]
+            dist.all_gather(sizes, torch.tensor([local_grads.shape[1]], device=local_grads.device))
+            sizes = [int(size) for size in sizes]
+            padded = F.pad(local_grads, (0, max(sizes) - local_grads.shape[1]))
+            gathered = [torch.empty_like(padded) for _ in range(world)]
+            dist.all_gather(gathered, padded)
+            grads = torch.cat([g[:, :size] for g, size in zip(gathered, sizes, strict=True)], dim=1) / world
+        loss_values = torch.stack([losses[name].detach() for name in names])
+        dist.all_reduce(loss_values)
+        lam = min_norm_weights(list(grads), normalize=self.normalize, losses=list(loss_values / world))
+        return {name: len(names) * float(lam[i]) for i, name in enumerate(names)}

@@ -13,6 +13,7 @@ the frame H steps ahead, so that a rationale can say how each object moves betwe
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F  # noqa: N812
@@ -39,8 +40,9 @@ class FixedObjectEmbedding(nn.Module):
     """Deterministic, untrained map from (pose, class) to a unit embedding; its weights are buffers.
 
     Random Fourier features of the pose, so that the cosine between two embeddings of one object is a Gaussian
-    kernel of their distance (the mean of one kernel per scale in POSITION_BANDWIDTHS / ROTATION_BANDWIDTHS),
-    plus a unit identity vector per class: cos = IDENTITY_SHARE * [same class] + (1 - IDENTITY_SHARE) * kernel.
+    kernel of their distance (the mean of one kernel per scale in POSITION_BANDWIDTHS /
+    ROTATION_BANDWIDTHS), plus a unit identity vector per class:
+    cos = IDENTITY_SHARE * [same class] + (1 - IDENTITY_SHARE) * kernel.
     Predicting one mean embedding for every sample therefore scores low, and a high cosine means the pose was
     predicted to within about a bandwidth.
     """
@@ -48,22 +50,33 @@ class FixedObjectEmbedding(nn.Module):
     def __init__(self, dim: int, seed: int = 0):
         super().__init__()
         g = torch.Generator().manual_seed(seed)
-        scales = [torch.tensor([1 / p] * 3 + [1 / r] * 6) for p, r in zip(POSITION_BANDWIDTHS, ROTATION_BANDWIDTHS, strict=True)]
+        scales = [
+            torch.tensor([1 / p] * 3 + [1 / r] * 6)
+            for p, r in zip(POSITION_BANDWIDTHS, ROTATION_BANDWIDTHS, strict=True)
+        ]
         per_feature = torch.stack([scales[i * len(scales) // dim] for i in range(dim)], dim=1)  # (9, D)
         self.register_buffer("frequencies", torch.randn(9, dim, generator=g) * per_feature)  # (9, D)
         self.register_buffer("phases", torch.rand(dim, generator=g) * 2 * math.pi)  # (D,)
-        self.register_buffer("identity", F.normalize(torch.randn(len(OBJECT_VOCABULARY), dim, generator=g), dim=-1))
+        self.register_buffer(
+            "identity", F.normalize(torch.randn(len(OBJECT_VOCABULARY), dim, generator=g), dim=-1)
+        )
 
     def identity_embedding(self, class_id: Tensor) -> Tensor:  # (..., K) -> (..., K, D)
         return self.identity[class_id.long().clamp(0, len(OBJECT_VOCABULARY) - 1)]
 
     def with_identity(self, unit_features: Tensor, class_id: Tensor) -> Tensor:
-        """Weights unit per-object features (..., K, D) and the class vector so that IDENTITY_SHARE of the cosine is the class."""
-        return math.sqrt(1 - IDENTITY_SHARE) * unit_features + math.sqrt(IDENTITY_SHARE) * self.identity_embedding(class_id)
+        """Weights unit per-object features (..., K, D) and the class vector so that IDENTITY_SHARE of the
+        cosine is the class."""
+        return (
+            math.sqrt(1 - IDENTITY_SHARE) * unit_features
+            + math.sqrt(IDENTITY_SHARE) * self.identity_embedding(class_id)
+        )
 
     def forward(self, pose: Tensor, class_id: Tensor) -> Tensor:
         """pose: (..., K, 7) position xyz and wxyz quaternion; class_id: (..., K). Returns (..., K, D)."""
-        features = torch.cat([pose[..., :3], quaternion_to_rotation_columns(pose[..., 3:POSE_DIM])], dim=-1)  # (..., K, 9)
+        features = torch.cat(
+            [pose[..., :3], quaternion_to_rotation_columns(pose[..., 3:POSE_DIM])], dim=-1
+        )  # (..., K, 9)
         fourier = torch.cos(features @ self.frequencies + self.phases) * math.sqrt(2.0 / self.phases.numel())
         return self.with_identity(fourier, class_id)
 
@@ -96,18 +109,22 @@ class ObjectDecoder(nn.Module):
         super().__init__()
         self.num_objects = num_objects
         self.mix = nn.Linear(num_future_tokens, 2 * num_objects)
-        self.mlp = nn.Sequential(nn.Linear(dim, dim // 2), nn.GELU(approximate="tanh"), nn.Linear(dim // 2, out_dim))
+        self.mlp = nn.Sequential(
+            nn.Linear(dim, dim // 2), nn.GELU(approximate="tanh"), nn.Linear(dim // 2, out_dim)
+        )
 
     def forward(self, future_activations: Tensor) -> tuple[Tensor, Tensor]:
-        """(B, M, D) -> per-object embeddings of the current frame (B, K, D_o) and of the future frame (B, K, D_o)."""
+        """(B, M, D) -> per-object embeddings of the current frame (B, K, D_o) and of the future frame
+        (B, K, D_o)."""
         slots = self.mix(future_activations.transpose(1, 2)).transpose(1, 2)  # (B, 2K, D)
         decoded = self.mlp(slots)
         return decoded[:, : self.num_objects], decoded[:, self.num_objects :]
 
 
 class ObjectReadout(nn.Module):
-    """Maps an object embedding to interpretable quantities: world position, class, box centre per camera, and
-    whether the slot holds an object at all (Psi decodes every slot; a rationale must not speak of empty ones).
+    """Maps an object embedding to interpretable quantities: world position, class, box centre per camera,
+    and whether the slot holds an object at all (Psi decodes every slot; a rationale must not speak of empty
+    ones).
 
     Trained on target-side embeddings and on Psi's predictions of them (both detached: a probe, it changes
     nothing upstream), then applied to Psi's predictions at inference, so a rationale can be checked against
@@ -127,7 +144,8 @@ class ObjectReadout(nn.Module):
         return {
             "position": out[..., :3],  # (..., K, 3) metres
             "class_logits": out[..., 3 : 3 + v],  # (..., K, V)
-            "box_center": out[..., 3 + v : -1].unflatten(-1, (self.num_cameras, 2)),  # (..., K, C, 2) image fractions
+            # (..., K, C, 2) image fractions
+            "box_center": out[..., 3 + v : -1].unflatten(-1, (self.num_cameras, 2)),
             "presence_logit": out[..., -1],  # (..., K)
         }
 
@@ -140,22 +158,34 @@ def masked_object_cosine(predicted: Tensor, target: Tensor, valid: Tensor) -> tu
     return ((1.0 - cosine) * weight).sum() / count, (cosine.detach() * weight).sum() / count
 
 
-def readout_loss(readout: ObjectReadout, embeddings: Tensor, pose: Tensor, class_id: Tensor,
-                 box_centers: Tensor, box_visible: Tensor, valid: Tensor, present: Tensor, unpadded: Tensor) -> Tensor:
-    """Supervise the readout on detached object embeddings (targets, or Psi's predictions): position, class and
-    boxes of valid objects, and presence over every slot of an unpadded frame.
+@dataclass
+class ReadoutTargets:
+    """What the readout head is supervised with, per slot (B, K): the annotations of one frame, flattened."""
 
-    embeddings: (B, K, D); pose: (B, K, 7); class_id: (B, K); box_centers: (B, K, C, 2); box_visible: (B, K, C);
-    valid, present, unpadded: (B, K) bool.
-    """
+    pose: Tensor  # (B, K, 7)
+    class_id: Tensor  # (B, K)
+    box_centers: Tensor  # (B, K, C, 2)
+    box_visible: Tensor  # (B, K, C) bool
+    valid: Tensor  # (B, K) bool: present and unpadded (position, class and boxes are scored)
+    present: Tensor  # (B, K) bool: the presence label
+    unpadded: Tensor  # (B, K) bool: presence is scored on every slot of an unpadded frame
+
+
+def readout_loss(readout: ObjectReadout, embeddings: Tensor, targets: ReadoutTargets) -> Tensor:
+    """Supervise the readout on detached object embeddings (B, K, D) (targets, or Psi's predictions):
+    position, class and boxes of valid objects, and presence over every slot of an unpadded frame."""
     out = readout(embeddings.detach())
-    weight = valid.to(embeddings.dtype)
+    weight = targets.valid.to(embeddings.dtype)
     count = weight.sum().clamp(min=1.0)
-    position = ((out["position"] - pose[..., :3]) ** 2).sum(-1)  # (B, K)
-    classes = F.cross_entropy(out["class_logits"].flatten(0, 1), class_id.long().clamp(min=0).flatten(), reduction="none")
-    visible = box_visible.to(embeddings.dtype) * weight.unsqueeze(-1)  # (B, K, C)
-    centers = (((out["box_center"] - box_centers) ** 2).sum(-1) * visible).sum() / visible.sum().clamp(min=1.0)
-    presence = F.binary_cross_entropy_with_logits(out["presence_logit"], present.to(embeddings.dtype), reduction="none")
-    scored = unpadded.to(embeddings.dtype)
+    position = ((out["position"] - targets.pose[..., :3]) ** 2).sum(-1)  # (B, K)
+    classes = F.cross_entropy(
+        out["class_logits"].flatten(0, 1), targets.class_id.long().clamp(min=0).flatten(), reduction="none"
+    )
+    visible = targets.box_visible.to(embeddings.dtype) * weight.unsqueeze(-1)  # (B, K, C)
+    center_errors = ((out["box_center"] - targets.box_centers) ** 2).sum(-1)  # (B, K, C)
+    centers = (center_errors * visible).sum() / visible.sum().clamp(min=1.0)
+    presence = F.binary_cross_entropy_with_logits(out["presence_logit"], targets.present.to(embeddings.dtype),
+                                                  reduction="none")
+    scored = targets.unpadded.to(embeddings.dtype)
     presence = (presence * scored).sum() / scored.sum().clamp(min=1.0)
     return ((position + classes.view_as(position)) * weight).sum() / count + centers + presence

@@ -1,4 +1,5 @@
-"""Per-object annotations shared by the simulator suites (which write them) and the policy (which aligns to them).
+"""Per-object annotations shared by the simulator suites (which write them) and the policy (which aligns
+to them).
 
 Every frame of a suite's dataset, and every observation of its env, carries K object slots under these keys.
 They are alignment targets only: the policy never reads them at inference.

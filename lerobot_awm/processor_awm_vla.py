@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-
 from lerobot.processor import (
     NormalizerProcessorStep,
     PolicyAction,
@@ -33,7 +32,9 @@ def make_awm_vla_pre_post_processors(
     """
     steps = make_default_policy_processor_steps(config, dataset_stats)
     normalized_features = {
-        key: ft for key, ft in {**config.input_features, **config.output_features}.items() if not is_object_key(key)
+        key: ft
+        for key, ft in {**config.input_features, **config.output_features}.items()
+        if not is_object_key(key)
     }
     normalize = NormalizerProcessorStep(
         features=normalized_features, norm_map=config.normalization_mapping, stats=dataset_stats

@@ -26,7 +26,9 @@ def _relation(index: int, now: np.ndarray, future: np.ndarray, names: list[str],
         distances = np.linalg.norm(future[others] - future[index], axis=-1)  # (K-1,)
         if distances.min() < ONTO_DISTANCE:
             return f"onto the {names[others[int(distances.argmin())]]}"
-        approach = np.linalg.norm(now[others] - now[index], axis=-1) - np.linalg.norm(now[others] - future[index], axis=-1)
+        approach = np.linalg.norm(now[others] - now[index], axis=-1) - np.linalg.norm(
+            now[others] - future[index], axis=-1
+        )
         if approach.max() > 0.5 * np.linalg.norm(future[index] - now[index]):
             return f"towards the {names[others[int(approach.argmax())]]}"
     displacement = future[index] - now[index]
@@ -38,8 +40,9 @@ def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras
                       move_threshold: float) -> list[dict]:
     """Readouts of the decoded current and future object embeddings -> one rationale dict per sample.
 
-    now / future: ObjectReadout outputs with position (B, K, 3), class_logits (B, K, V), box_center (B, K, C, 2),
-    presence_logit (B, K). Slots read as empty (presence below one half now) are listed but never said to move.
+    now / future: ObjectReadout outputs with position (B, K, 3), class_logits (B, K, V), box_center
+    (B, K, C, 2), presence_logit (B, K). Slots read as empty (presence below one half now) are listed but
+    never said to move.
     """
     confidence, classes = (t.numpy() for t in future["class_logits"].float().softmax(-1).max(-1))  # (B, K)
     presence = now["presence_logit"].float().sigmoid().numpy()  # (B, K)
@@ -54,8 +57,10 @@ def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras
             {
                 "slot": k, "name": name, "confidence": round(float(confidence[b, k]), 3),
                 "present": bool(held[k]), "presence": round(float(presence[b, k]), 3),
-                "position_now": p_now[b, k].round(4).tolist(), "position_future": p_future[b, k].round(4).tolist(),
-                "distance_moved": round(float(moved[b, k]), 4), "moves": bool(moved[b, k] > move_threshold and held[k]),
+                "position_now": p_now[b, k].round(4).tolist(),
+                "position_future": p_future[b, k].round(4).tolist(),
+                "distance_moved": round(float(moved[b, k]), 4),
+                "moves": bool(moved[b, k] > move_threshold and held[k]),
                 "box_center_now": dict(zip(cameras, c_now[b, k].round(4).tolist(), strict=True)),
                 "box_center_future": dict(zip(cameras, c_future[b, k].round(4).tolist(), strict=True)),
             }
@@ -80,7 +85,8 @@ class RationaleLog:
         self.steps: list[list[dict]] = []
 
     def new_episode(self) -> None:
-        """Start the next episode; a reset before any chunk was predicted (construction, then eval) opens none."""
+        """Start the next episode; a reset before any chunk was predicted (construction, then eval) opens
+        none."""
         if self.steps:
             self.episode += 1
         self.steps = []
@@ -90,13 +96,19 @@ class RationaleLog:
         self.steps.append(rationales)
         for index in range(len(rationales)):
             path = self.root / f"episode_{self.episode:04d}_env{index}.json"
-            record = {"episode": self.episode, "env_index": index,
-                      "chunks": [{"chunk": i, **step[index]} for i, step in enumerate(self.steps) if index < len(step)]}
+            record = {
+                "episode": self.episode,
+                "env_index": index,
+                "chunks": [
+                    {"chunk": i, **step[index]} for i, step in enumerate(self.steps) if index < len(step)
+                ],
+            }
             write_json_atomically(path, record)
 
 
 def draw_rationale(frame: np.ndarray, rationale: dict, camera: str) -> np.ndarray:
-    """Draw each moving object's predicted motion as an arrow, and the sentence, on an (H, W, 3) uint8 frame."""
+    """Draw each moving object's predicted motion as an arrow, and the sentence, on an (H, W, 3) uint8
+    frame."""
     from PIL import Image, ImageDraw
 
     image = Image.fromarray(frame).convert("RGB")
@@ -111,7 +123,11 @@ def draw_rationale(frame: np.ndarray, rationale: dict, camera: str) -> np.ndarra
         angle = np.arctan2(end[1] - start[1], end[0] - start[0])
         size = max(3, w // 16)
         for side in (-0.5, 0.5):
-            draw.line([end, (end[0] - size * np.cos(angle + side), end[1] - size * np.sin(angle + side))], fill=(255, 40, 40), width=max(1, w // 64))
+            draw.line(
+                [end, (end[0] - size * np.cos(angle + side), end[1] - size * np.sin(angle + side))],
+                fill=(255, 40, 40),
+                width=max(1, w // 64),
+            )
         draw.text((end[0] + 2, end[1] + 2), obj["name"], fill=(255, 255, 0))
     draw.text((2, h - 12), rationale["sentence"], fill=(255, 255, 255))
     return np.asarray(image)

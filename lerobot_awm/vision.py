@@ -16,9 +16,13 @@ class ConvTokenizer(nn.Module):
 
     def __init__(self, channels: tuple[int, ...], out_dim: int):
         super().__init__()
-        layers: list[nn.Module] = [nn.Conv2d(3, channels[0], kernel_size=4, stride=4), nn.GroupNorm(1, channels[0]), nn.GELU()]
+        layers: list[nn.Module] = [
+            nn.Conv2d(3, channels[0], kernel_size=4, stride=4), nn.GroupNorm(1, channels[0]), nn.GELU()
+        ]
         for c_in, c_out in zip(channels[:-1], channels[1:], strict=True):
-            layers += [nn.Conv2d(c_in, c_out, kernel_size=3, stride=2, padding=1), nn.GroupNorm(1, c_out), nn.GELU()]
+            layers += [
+                nn.Conv2d(c_in, c_out, kernel_size=3, stride=2, padding=1), nn.GroupNorm(1, c_out), nn.GELU()
+            ]
         self.body = nn.Sequential(*layers)
         self.proj = nn.Conv2d(channels[-1], out_dim, kernel_size=1)
 
@@ -53,8 +57,12 @@ class PretrainedTokenizer(nn.Module):
 
     def forward(self, images: Tensor) -> Tensor:  # (N, 3, H, W) in [0, 1]
         if self.image_size is not None and images.shape[-1] != self.image_size:
-            images = F.interpolate(images, size=(self.image_size, self.image_size), mode="bilinear", align_corners=False)
-        hidden = self.model(pixel_values=(images - self.pixel_mean) / self.pixel_std).last_hidden_state  # (N, T, C)
+            images = F.interpolate(
+                images, size=(self.image_size, self.image_size), mode="bilinear", align_corners=False
+            )
+        hidden = self.model(
+            pixel_values=(images - self.pixel_mean) / self.pixel_std
+        ).last_hidden_state  # (N, T, C)
         return self.proj(hidden)  # (N, T, D)
 
 
@@ -71,8 +79,8 @@ def _image_statistics(name_or_path: str) -> tuple[list[float], list[float]]:
 class MultiCameraEncoder(nn.Module):
     """Shared tokenizer over all cameras plus a learned embedding per camera and per token position."""
 
-    def __init__(self, camera_keys: list[str], image_shape: tuple[int, int], backbone: str, pretrained_name: str | None,
-                 cnn_channels: tuple[int, ...], out_dim: int):
+    def __init__(self, *, camera_keys: list[str], image_shape: tuple[int, int], backbone: str,
+                 pretrained_name: str | None, cnn_channels: tuple[int, ...], out_dim: int):
         super().__init__()
         self.camera_keys = list(camera_keys)
         self.image_shape = tuple(image_shape)  # (H, W) the tokenizer sees

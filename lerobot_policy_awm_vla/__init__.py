@@ -1,3 +1,3 @@
 """Discovery shim: LeRobot imports this module by its distribution name; the code lives in `lerobot_awm`."""
 
-from lerobot_awm import *  # noqa: F401,F403
+from lerobot_awm import *  # noqa: F403

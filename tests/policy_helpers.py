@@ -35,7 +35,9 @@ def tiny_policy(seed: int = 0, **overrides) -> AWMVLAPolicy:
     return AWMVLAPolicy(tiny_config(**overrides))
 
 
-def training_batch(config: AWMVLAConfig, batch_size: int = 4, seed: int = 0, with_future: bool = True) -> dict:
+def training_batch(
+    config: AWMVLAConfig, batch_size: int = 4, seed: int = 0, with_future: bool = True
+) -> dict:
     g = torch.Generator().manual_seed(seed)
     h = config.image_features[IMAGE].shape[1]
     frames = 2 if with_future else 1
@@ -62,7 +64,12 @@ def inference_batch(config: AWMVLAConfig, batch_size: int = 2, seed: int = 1) ->
 
 NUM_OBJECTS = 3
 BOX_KEY = "observation.objects.box.image"
-OBJECT_KEYS = ("observation.objects.present", "observation.objects.class_id", "observation.objects.pose", BOX_KEY)
+OBJECT_KEYS = (
+    "observation.objects.present",
+    "observation.objects.class_id",
+    "observation.objects.pose",
+    BOX_KEY,
+)
 
 
 def object_features(num_objects: int = NUM_OBJECTS) -> dict:
@@ -82,7 +89,8 @@ def tiny_object_policy(seed: int = 0, **overrides) -> AWMVLAPolicy:
 
 
 def add_objects(batch: dict, seed: int = 0) -> dict:
-    """Objects: a gripper, a puck and a goal, with boxes in the camera image, for the current and future frame."""
+    """Objects: a gripper, a puck and a goal, with boxes in the camera image, for the current and future
+    frame."""
     g = torch.Generator().manual_seed(seed)
     b = batch["observation.state"].shape[0]
     pose = torch.zeros(b, 2, NUM_OBJECTS, 7)

@@ -1,14 +1,15 @@
-"""Alignment targets that a constant prediction cannot match: centring, the state embedding, the collapse monitor."""
+"""Alignment targets that a constant prediction cannot match: centring, the state embedding, the collapse
+monitor."""
 
 import math
 
 import pytest
 import torch
 import torch.nn.functional as F  # noqa: N812
+from policy_helpers import add_objects, tiny_object_policy, training_batch
 
 from lerobot_awm.alignment import TargetCentering, masked_cosine_alignment, target_spread
 from lerobot_awm.object_alignment import IDENTITY_SHARE, POSITION_BANDWIDTHS, FixedObjectEmbedding
-from policy_helpers import add_objects, tiny_object_policy, training_batch
 
 
 def test_centering_starts_at_the_first_batch_mean_then_follows_valid_samples_only():
@@ -21,7 +22,9 @@ def test_centering_starts_at_the_first_batch_mean_then_follows_valid_samples_onl
     second = torch.randn(5, 3, 4)
     second_valid = torch.tensor([False, True, False, True, False])
     centering(second, second_valid)
-    torch.testing.assert_close(centering.center, torch.lerp(first[:3].mean(0), second[second_valid].mean(0), 0.1))
+    torch.testing.assert_close(
+        centering.center, torch.lerp(first[:3].mean(0), second[second_valid].mean(0), 0.1)
+    )
     before = centering.center.clone()
     centering(torch.randn(5, 3, 4), torch.zeros(5, dtype=torch.bool))  # nothing valid: no update
     torch.testing.assert_close(centering.center, before)
@@ -40,13 +43,15 @@ def test_centering_is_frozen_in_eval_mode_and_masks_per_slot():
 
 def test_a_constant_prediction_earns_nothing_once_targets_are_centred():
     torch.manual_seed(0)
-    shared = torch.randn(1, 4, 32) * 10  # what every sample's target has in common (e.g. the Q-former queries)
+    # what every sample's target has in common (e.g. the Q-former queries)
+    shared = torch.randn(1, 4, 32) * 10
     targets = shared + torch.randn(64, 4, 32)  # (B, M, D)
     constant = shared.expand_as(targets)
     valid = torch.ones(64, dtype=torch.bool)
     raw_loss, _ = masked_cosine_alignment(constant, targets, valid)
     assert raw_loss < 0.01  # the raw cosine rewards predicting the common part
-    centered_loss, _ = masked_cosine_alignment(constant, TargetCentering((4, 32)).train()(targets, valid), valid)
+    centered = TargetCentering((4, 32)).train()(targets, valid)
+    centered_loss, _ = masked_cosine_alignment(constant, centered, valid)
     assert centered_loss > 0.9
     assert target_spread(targets, valid[:, None].expand(64, 4)) > 0.99  # the monitor flags it
     assert target_spread(torch.randn(64, 4, 32), torch.ones(64, 4, dtype=torch.bool)) < 0.3
@@ -60,7 +65,9 @@ def pose_at(positions):
 
 
 def expected_cosine(distance: float, same_class: bool = True) -> float:
-    kernel = sum(math.exp(-(distance**2) / (2 * b**2)) for b in POSITION_BANDWIDTHS) / len(POSITION_BANDWIDTHS)
+    kernel = (
+        sum(math.exp(-(distance**2) / (2 * b**2)) for b in POSITION_BANDWIDTHS) / len(POSITION_BANDWIDTHS)
+    )
     return IDENTITY_SHARE * same_class + (1 - IDENTITY_SHARE) * kernel
 
 
@@ -69,7 +76,12 @@ def test_state_embedding_cosine_is_a_kernel_of_the_distance_plus_the_class():
     one = torch.zeros(1, 1, dtype=torch.long)
     here = embedding(pose_at([[0.1, 0.6, 0.1]]), one)
     assert here.norm(dim=-1).item() == pytest.approx(1.0, abs=0.1)
-    for offset, other in [([0.05, 0, 0], one), ([0, 0.2, 0], one), ([0.3, -0.3, 0.2], one), ([0.3, -0.3, 0.2], one + 1)]:
+    for offset, other in [
+        ([0.05, 0, 0], one),
+        ([0, 0.2, 0], one),
+        ([0.3, -0.3, 0.2], one),
+        ([0.3, -0.3, 0.2], one + 1),
+    ]:
         there = embedding(pose_at([[0.1 + offset[0], 0.6 + offset[1], 0.1 + offset[2]]]), other)
         expected = expected_cosine(math.dist(offset, [0, 0, 0]), same_class=bool(other == one))
         assert F.cosine_similarity(here, there, dim=-1).item() == pytest.approx(expected, abs=0.08), offset
@@ -84,7 +96,8 @@ def test_state_embedding_reads_orientation_and_ignores_the_quaternion_sign():
     class_id = torch.zeros(1, 1, dtype=torch.long)
     torch.testing.assert_close(embedding(pose, class_id), embedding(flipped, class_id), atol=1e-5, rtol=0)
     turned = pose.clone()
-    turned[..., 3:7] = torch.tensor([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])  # 90 degrees about z
+    # 90 degrees about z
+    turned[..., 3:7] = torch.tensor([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])
     assert F.cosine_similarity(embedding(pose, class_id), embedding(turned, class_id), dim=-1).item() < 0.6
 
 
@@ -102,29 +115,30 @@ def test_forward_logs_the_collapse_monitors(source):
     _, info = policy.forward(add_objects(training_batch(policy.config)))
     for key in ("align_target_spread", "obj_target_spread"):
         assert -1.0 <= info[key] <= 1.0 + 1e-6 and isinstance(info[key], float)
-    assert bool(policy.target_centering.initialized)
+    assert bool(policy.model.global_alignment.centering.initialized)
     if source == "pixels":
-        assert bool(policy.object_centering.initialized)
+        assert bool(policy.model.object_alignment.centering.initialized)
 
 
 def test_readout_report_scores_perfect_static_and_mean_predictions():
     import numpy as np
 
-    from lerobot_awm.diagnose import _readout_report
+    from lerobot_awm.metrics import readout_report
 
     rng = np.random.default_rng(0)
     now = rng.uniform(-0.3, 0.3, size=(50, 2, 3))
     future = now.copy()
-    future[:, 0] += rng.uniform(-0.1, 0.1, size=(50, 3)) + np.array([0.1, 0.0, 0.0])  # slot 0 moves; slot 1 stays
+    # slot 0 moves; slot 1 stays
+    future[:, 0] += rng.uniform(-0.1, 0.1, size=(50, 3)) + np.array([0.1, 0.0, 0.0])
     present = np.ones((50, 2, 2), dtype=bool)
-    perfect = _readout_report(now, future, now, future, present, threshold=0.02)
+    perfect = readout_report(now, future, now, future, present, threshold=0.02)
     assert perfect["position_error_now_m"] == perfect["position_error_future_m"] == 0.0
     assert perfect["moving_object_accuracy"] == 1.0 and perfect["direction_cosine"] == pytest.approx(1.0)
     assert perfect["position_error_future_if_static_m"] > 0.05  # predicting no motion misses slot 0's move
     assert perfect["moving_object_majority_baseline"] == pytest.approx(0.5, abs=0.05)
-    static = _readout_report(now, future, now, now, present, threshold=0.02)
+    static = readout_report(now, future, now, now, present, threshold=0.02)
     assert static["moving_object_accuracy"] == pytest.approx(0.5, abs=0.05)  # right on the still slot only
     assert static["direction_cosine"] == 0.0
     present[:, 1, 0] = False  # slot 0's future is padding: slot 0 no longer scored in the future
-    masked = _readout_report(now, future, now, now, present, threshold=0.02)
+    masked = readout_report(now, future, now, now, present, threshold=0.02)
     assert masked["objects_scored"] == 50 and masked["moving_objects_scored"] == 0

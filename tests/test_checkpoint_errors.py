@@ -1,4 +1,5 @@
-"""Damaged or foreign checkpoints give a clear error or a documented compatible load, never a silent wrong policy."""
+"""Damaged or foreign checkpoints give a clear error or a documented compatible load, never a silent wrong
+policy."""
 
 import dataclasses
 import json
@@ -7,13 +8,12 @@ import shutil
 
 import pytest
 import torch
+from policy_helpers import inference_batch, tiny_policy, training_batch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from lerobot_awm import AWMVLAConfig, AWMVLAPolicy, make_awm_vla_pre_post_processors
-from lerobot_awm import checkpoint_compat
+from lerobot_awm import AWMVLAConfig, AWMVLAPolicy, checkpoint_compat, make_awm_vla_pre_post_processors
 from lerobot_awm.checkpoint_compat import DIGEST_KEY, CheckpointError
-from policy_helpers import inference_batch, tiny_policy, training_batch
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +64,8 @@ def test_save_records_a_digest_and_an_intact_checkpoint_loads_identically(saved)
         assert len(f.metadata()[DIGEST_KEY]) == 64
     loaded = AWMVLAPolicy.from_pretrained(directory)
     torch.testing.assert_close(actions(loaded), actions(policy), rtol=0, atol=0)
-    assert sorted(p.name for p in directory.iterdir()) == [
-        "config.json", "model.safetensors", "policy_postprocessor.json", "policy_preprocessor.json"]  # no temp files
+    assert sorted(p.name for p in directory.iterdir()) == [  # no temp files
+        "config.json", "model.safetensors", "policy_postprocessor.json", "policy_preprocessor.json"]
 
 
 @pytest.mark.parametrize("keep", [0.5, 0.999, 0.0])
@@ -74,7 +74,10 @@ def test_truncated_weights_are_refused(copy, keep):
     path = directory / "model.safetensors"
     data = path.read_bytes()
     path.write_bytes(data[: int(len(data) * keep)])
-    with pytest.raises(CheckpointError, match=r"model\.safetensors is not a readable safetensors file \(truncated or corrupted"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"model\.safetensors is not a readable safetensors file \(truncated or corrupted",
+    ):
         AWMVLAPolicy.from_pretrained(directory)
 
 
@@ -92,7 +95,8 @@ def test_corrupted_tensor_bytes_are_caught_by_the_digest(copy):
     directory = copy()
     path = directory / "model.safetensors"
     data = bytearray(path.read_bytes())
-    for i in range(len(data) - 2000, len(data) - 1900):  # tensor data: still a valid file, silently wrong values
+    # tensor data: still a valid file, silently wrong values
+    for i in range(len(data) - 2000, len(data) - 1900):
         data[i] ^= 0xFF
     path.write_bytes(bytes(data))
     with pytest.raises(CheckpointError, match="do not match the digest"):
@@ -109,8 +113,11 @@ def test_missing_weights_file_names_it(copy):
 def test_missing_tensors_are_refused_instead_of_left_random(copy):
     directory = copy()
     tensors = load_file(directory / "model.safetensors")
-    save_file({k: v for k, v in tensors.items() if not k.startswith("target_encoder.")}, directory / "model.safetensors")
-    with pytest.raises(CheckpointError, match=r"missing tensors `target_encoder\..*partial load"):
+    save_file(
+        {k: v for k, v in tensors.items() if not k.startswith("model.target_encoder.")},
+        directory / "model.safetensors",
+    )
+    with pytest.raises(CheckpointError, match=r"missing tensors `model\.target_encoder\..*partial load"):
         AWMVLAPolicy.from_pretrained(directory)
 
 
@@ -126,7 +133,10 @@ def test_unexpected_tensors_are_refused(copy):
 def test_weights_from_another_architecture_name_the_shape_mismatch(copy):
     directory = copy()
     edit_config(directory, lambda c: c.update(num_future_tokens=4))  # config edited, weights not
-    with pytest.raises(CheckpointError, match=r"shape mismatches `action_head.future_tokens` \(1, 8, 32\) in the file vs \(1, 4, 32\)"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"shape mismatches `model.action_head.future_tokens` \(1, 8, 32\) in the file vs \(1, 4, 32\)",
+    ):
         AWMVLAPolicy.from_pretrained(directory)
 
 
@@ -135,7 +145,9 @@ def test_weights_saved_without_a_digest_still_load(saved, copy):
     directory = copy()
     tensors = load_file(directory / "model.safetensors")
     save_file(tensors, directory / "model.safetensors")  # no metadata
-    torch.testing.assert_close(actions(AWMVLAPolicy.from_pretrained(directory)), actions(saved[0]), rtol=0, atol=0)
+    torch.testing.assert_close(
+        actions(AWMVLAPolicy.from_pretrained(directory)), actions(saved[0]), rtol=0, atol=0
+    )
 
 
 def test_missing_processor_file_is_named(copy, saved):
@@ -147,13 +159,15 @@ def test_missing_processor_file_is_named(copy, saved):
         make_pre_post_processors(saved[0].config, pretrained_path=str(directory))
 
 
-# --- config.json from other plugin versions -------------------------------------------------------------------
+# --- config.json from other plugin versions -----------------------------------------------------------------
 
 
 def test_unknown_field_from_a_newer_version_is_an_error(copy):
     directory = copy()
     edit_config(directory, lambda c: c.update(future_loss="contrastive"))
-    with pytest.raises(CheckpointError, match=r"`future_loss` that this version of lerobot_policy_awm_vla .* newer version"):
+    with pytest.raises(
+        CheckpointError, match=r"`future_loss` that this version of lerobot_policy_awm_vla .* newer version"
+    ):
         AWMVLAPolicy.from_pretrained(directory)
 
 
@@ -169,12 +183,13 @@ def test_fields_added_since_an_older_version_take_their_documented_defaults(copy
 
 
 def test_a_missing_field_that_changes_the_architecture_is_refused_not_guessed(tmp_path):
-    """An older config without `object_alignment` on an object dataset now means "on": the weights lack the heads."""
+    """An older config without `object_alignment` on an object dataset now means "on": the weights lack the
+    heads."""
     from policy_helpers import tiny_object_policy
 
     tiny_object_policy(object_alignment=False).save_pretrained(tmp_path)
     edit_config(tmp_path, lambda c: c.pop("object_alignment"))
-    with pytest.raises(CheckpointError, match=r"missing tensors `object_decoder\."):
+    with pytest.raises(CheckpointError, match=r"missing tensors `model\.object_alignment\.decoder\."):
         AWMVLAPolicy.from_pretrained(tmp_path)
 
 
@@ -196,7 +211,9 @@ class ConfigWithDeprecatedFields(AWMVLAConfig):
 @pytest.fixture
 def deprecated_fields(monkeypatch):
     monkeypatch.setitem(checkpoint_compat.RENAMED_FIELDS, "target_ema_rate", "ema_decay")
-    monkeypatch.setitem(checkpoint_compat.REMOVED_FIELDS, "use_legacy_fuser", (False, "the legacy fuser was dropped"))
+    monkeypatch.setitem(
+        checkpoint_compat.REMOVED_FIELDS, "use_legacy_fuser", (False, "the legacy fuser was dropped")
+    )
 
 
 def test_renamed_field_is_read_under_its_new_name(deprecated_fields, tmp_path):
@@ -208,7 +225,9 @@ def test_renamed_field_is_read_under_its_new_name(deprecated_fields, tmp_path):
     with draccus.config_type("json"):
         parsed = draccus.parse(ConfigWithDeprecatedFields, config_path=str(path), args=[])
     assert parsed.ema_decay == 0.7 and parsed.target_ema_rate is None
-    with pytest.raises(ValueError, match="`target_ema_rate` \\(the old name of `ema_decay`\\) = 0.5 conflicts"):
+    with pytest.raises(
+        ValueError, match="`target_ema_rate` \\(the old name of `ema_decay`\\) = 0.5 conflicts"
+    ):
         ConfigWithDeprecatedFields(device="cpu", target_ema_rate=0.5, ema_decay=0.9)
 
 
@@ -219,7 +238,8 @@ def test_removed_field_loads_only_with_the_behaviour_that_was_kept(deprecated_fi
 
 
 def test_every_config_field_is_registered_for_compatibility():
-    """A new field must say, in checkpoint_compat.ADDED_FIELDS, why configs written before it still mean the same."""
+    """A new field must say, in checkpoint_compat.ADDED_FIELDS, why configs written before it still mean the
+    same."""
     from lerobot.configs.policies import PreTrainedConfig
 
     base = {f.name for f in dataclasses.fields(PreTrainedConfig)}
@@ -233,7 +253,8 @@ def test_every_config_field_is_registered_for_compatibility():
 
 
 def test_resume_config_with_an_unknown_policy_field_names_it(tmp_path):
-    """train_config.json (what --resume reads) is decoded by draccus directly: its own error names the field."""
+    """train_config.json (what --resume reads) is decoded by draccus directly: its own error names the
+    field."""
     import draccus
     from lerobot.configs.default import DatasetConfig
     from lerobot.configs.train import TrainPipelineConfig

@@ -11,15 +11,18 @@ import pytest
 
 BIN = Path(sys.executable).parent
 TINY_POLICY_FLAGS = [
-    "--policy.hidden_dim=32", "--policy.num_heads=2", "--policy.cnn_channels=[8,16]", "--policy.num_vl_queries=8",
-    "--policy.num_future_tokens=8", "--policy.dit_layers=4", "--policy.alignment_layer=3", "--policy.future_offset=4",
+    "--policy.hidden_dim=32", "--policy.num_heads=2", "--policy.cnn_channels=[8,16]",
+    "--policy.num_vl_queries=8", "--policy.num_future_tokens=8", "--policy.dit_layers=4",
+    "--policy.alignment_layer=3", "--policy.future_offset=4",
 ]
 
 
 def run_cli(args, cwd, timeout=600):
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "2", "WANDB_MODE": "disabled"}
     result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
-    assert result.returncode == 0, f"{' '.join(map(str, args))} failed:\n{result.stdout[-3000:]}\n{result.stderr[-6000:]}"
+    assert result.returncode == 0, (
+        f"{' '.join(map(str, args))} failed:\n{result.stdout[-3000:]}\n{result.stderr[-6000:]}"
+    )
     return result
 
 
@@ -27,11 +30,15 @@ def make_pusht_like_dataset(root: Path, episodes: int = 2, length: int = 12):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     features = {
-        "observation.image": {"dtype": "image", "shape": (96, 96, 3), "names": ["height", "width", "channel"]},
+        "observation.image": {
+            "dtype": "image", "shape": (96, 96, 3), "names": ["height", "width", "channel"]
+        },
         "observation.state": {"dtype": "float32", "shape": (2,), "names": None},
         "action": {"dtype": "float32", "shape": (2,), "names": None},
     }
-    dataset = LeRobotDataset.create(repo_id="local/tiny_pusht", fps=10, features=features, root=root, use_videos=False)
+    dataset = LeRobotDataset.create(
+        repo_id="local/tiny_pusht", fps=10, features=features, root=root, use_videos=False
+    )
     rng = np.random.default_rng(0)
     for episode in range(episodes):
         for _ in range(length):
@@ -49,7 +56,8 @@ def make_pusht_like_dataset(root: Path, episodes: int = 2, length: int = 12):
 
 def test_train_help_lists_every_field_with_its_explanation(tmp_path):
     out = run_cli([BIN / "lerobot-train", "--policy.type=awm_vla", "--help"], cwd=tmp_path).stdout
-    for field, words in [("future_offset", "frames ahead"), ("global_alignment_weight", "Weight of the global"),
+    for field, words in [("future_offset", "frames ahead"),
+                         ("global_alignment_weight", "Weight of the global"),
                          ("ema_decay", "EMA rate"), ("num_future_tokens", "future tokens"),
                          ("alignment_layer", "read after")]:
         assert f"--policy.{field}" in out and words in out, field
@@ -85,14 +93,17 @@ def test_lerobot_train_then_lerobot_eval_end_to_end(tmp_path):
     ], cwd=tmp_path)
     checkpoint = out_dir / "checkpoints" / "last" / "pretrained_model"
     files = sorted(p.name for p in checkpoint.iterdir())
-    assert {"config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json"} <= set(files)
+    assert {
+        "config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json"
+    } <= set(files)
     assert json.loads((checkpoint / "config.json").read_text())["type"] == "awm_vla"
 
     eval_dir = tmp_path / "eval"
     run_cli([
         BIN / "lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=pusht",
         "--env.observation_height=96", "--env.observation_width=96", "--env.episode_length=16",
-        "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false", f"--output_dir={eval_dir}",
+        "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false",
+        f"--output_dir={eval_dir}",
     ], cwd=tmp_path)
     info = json.loads((eval_dir / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1

@@ -14,7 +14,10 @@ CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.json"))
 
 def test_the_paper_ablations_have_files():
     names = {p.stem for p in CONFIGS}
-    assert {"policy_only", "global_only", "object_only", "full", "fixed_weights", "future_tokens_8", "frozen_target"} <= names
+    assert {
+        "policy_only", "global_only", "object_only", "full",
+        "fixed_weights", "future_tokens_8", "frozen_target",
+    } <= names
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.stem)
@@ -29,5 +32,9 @@ def test_config_file_parses_with_its_switches(path):
 
 def test_cli_flag_overrides_a_config_file():
     path = next(p for p in CONFIGS if p.stem == "full")
-    cfg = draccus.parse(TrainPipelineConfig, config_path=str(path), args=["--dataset.repo_id=local/x", "--policy.ema_decay=1.0"])
+    cfg = draccus.parse(
+        TrainPipelineConfig,
+        config_path=str(path),
+        args=["--dataset.repo_id=local/x", "--policy.ema_decay=1.0"],
+    )
     assert cfg.policy.ema_decay == 1.0 and cfg.policy.loss_weighting == "mgda_ub"

@@ -3,9 +3,9 @@
 import pytest
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
+from policy_helpers import IMAGE, inference_batch, tiny_config, tiny_policy, training_batch
 
 from lerobot_awm import AWMVLAConfig, AWMVLAPolicy
-from policy_helpers import IMAGE, inference_batch, tiny_config, tiny_policy, training_batch
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,9 @@ def test_missing_input_names_the_key(policy, missing):
 def test_wrong_image_size_names_camera_and_expected_shape(policy):
     batch = inference_batch(policy.config)
     batch[IMAGE] = torch.rand(2, 3, 48, 48)
-    with pytest.raises(ValueError, match=r"camera `observation.image` has shape \(2, 3, 48, 48\); expected \(B, 3, 32, 32\)"):
+    with pytest.raises(
+        ValueError, match=r"camera `observation.image` has shape \(2, 3, 48, 48\); expected \(B, 3, 32, 32\)"
+    ):
         policy.predict_action_chunk(batch)
 
 

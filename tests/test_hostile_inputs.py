@@ -1,4 +1,5 @@
-"""Hostile batches have defined behaviour: a clear error naming the key, or masking that provably ignores the bad part."""
+"""Hostile batches have defined behaviour: a clear error naming the key, or masking that provably ignores
+the bad part."""
 
 import functools
 import logging
@@ -7,7 +8,6 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from policy_helpers import (
     BOX_KEY,
     IMAGE,
@@ -38,7 +38,7 @@ def seeded(fn, *args, seed=0, **kwargs):
     return fn(*args, **kwargs)
 
 
-# --- NaN / inf -----------------------------------------------------------------------------------------------
+# --- NaN / inf ----------------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
@@ -59,7 +59,9 @@ def test_non_finite_observation_is_refused_in_training_and_inference(key, bad):
 def test_non_finite_unpadded_action_is_refused():
     batch = training_batch(policy().config)
     batch[ACTION][3, 1, 0] = float("nan")
-    with pytest.raises(ValueError, match=r"`action` \(unpadded steps\) contains NaN or inf \(batch samples \[3\]\)"):
+    with pytest.raises(
+        ValueError, match=r"`action` \(unpadded steps\) contains NaN or inf \(batch samples \[3\]\)"
+    ):
         policy().forward(batch)
 
 
@@ -80,7 +82,9 @@ def test_non_finite_future_frame_is_refused_unless_it_is_padding():
     batch = training_batch(policy().config)
     batch[IMAGE] = batch[IMAGE].clone()
     batch[IMAGE][1, 1] = float("nan")  # sample 1's future frame
-    with pytest.raises(ValueError, match=r"`observation.image` \(future frame\) contains NaN or inf \(batch samples \[1\]\)"):
+    with pytest.raises(
+        ValueError, match=r"`observation.image` \(future frame\) contains NaN or inf \(batch samples \[1\]\)"
+    ):
         policy().forward(batch)
     batch[PAD] = batch[PAD].clone()
     batch[PAD][1, 1] = True  # the same frame marked as padding past the episode end: never read
@@ -91,7 +95,7 @@ def test_non_finite_future_frame_is_refused_unless_it_is_padding():
     assert torch.isfinite(loss) and loss.item() == reference.item()
 
 
-# --- instructions --------------------------------------------------------------------------------------------
+# --- instructions -------------------------------------------------------------------------------------------
 
 
 def test_empty_instructions_are_the_empty_text_with_one_warning(caplog):
@@ -105,23 +109,25 @@ def test_empty_instructions_are_the_empty_text_with_one_warning(caplog):
     assert torch.isfinite(empty).all() and torch.isfinite(loss)
     torch.testing.assert_close(empty, blank, rtol=0, atol=0)  # whitespace-only is the empty text
     assert caplog.text.count("empty `task`") == 1
-    assert "" in fresh.instructions._cache and "   " not in fresh.instructions._cache
+    assert "" in fresh.model.instructions._cache and "   " not in fresh.model.instructions._cache
 
 
 def test_overlong_instruction_is_truncated_with_a_warning(caplog):
     fresh = tiny_policy(max_instruction_tokens=8)
     head = "pick up the red block"
     with caplog.at_level(logging.WARNING, logger="lerobot_awm.language"):
-        tokens, mask = fresh.instructions([head + " and then place it on the blue plate near the window"], torch.device("cpu"))
+        tokens, mask = fresh.model.instructions(
+            [head + " and then place it on the blue plate near the window"], torch.device("cpu")
+        )
     assert "truncated" in caplog.text and tokens.shape[1] == 8 and mask.all()
-    other, _ = fresh.instructions([head + " and then throw it out of the window"], torch.device("cpu"))
+    other, _ = fresh.model.instructions([head + " and then throw it out of the window"], torch.device("cpu"))
     torch.testing.assert_close(tokens, other, rtol=0, atol=0)  # the same 8 word pieces: what follows is cut
     batch = inference_batch(fresh.config)
     batch["task"] = ["word " * 600] * 2  # beyond even the encoder's own 512-token limit
     assert torch.isfinite(fresh.predict_action_chunk(batch)).all()
 
 
-# --- masks that empty a whole loss ---------------------------------------------------------------------------
+# --- masks that empty a whole loss --------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("weighting", ["mgda_ub", "mgda", "fixed"])
@@ -134,7 +140,7 @@ def test_future_padding_for_the_whole_batch_leaves_flow_matching_in_charge(weigh
     assert info["weight_align"] == 0.0 and info["weight_fm"] == 1.0  # MGDA would otherwise give fm weight 0
     assert loss.item() == pytest.approx(info["loss_fm"], rel=1e-6)
     loss.backward()
-    assert model.action_head.action_out.weight.grad.abs().sum() > 0
+    assert model.model.action_head.action_out.weight.grad.abs().sum() > 0
 
 
 def test_objects_all_absent_drop_the_object_loss_only():
@@ -144,7 +150,8 @@ def test_objects_all_absent_drop_the_object_loss_only():
     batch[POSE] = torch.full_like(batch[POSE], float("nan"))  # absent slots are never read
     batch[BOX_KEY] = torch.full_like(batch[BOX_KEY], float("inf"))
     loss, info = seeded(model.forward, batch)
-    assert torch.isfinite(loss) and loss.item() > 0  # it used to be exactly 0: MGDA put all weight on the empty loss
+    # it used to be exactly 0: MGDA put all weight on the empty loss
+    assert torch.isfinite(loss) and loss.item() > 0
     assert info["obj_valid_fraction"] == 0.0 and info["weight_obj"] == 0.0
     assert info["weight_fm"] > 0 and info["weight_align"] > 0
 
@@ -154,7 +161,10 @@ def test_non_finite_pose_of_a_present_object_is_refused():
     batch = add_objects(training_batch(model.config))
     batch[POSE] = batch[POSE].clone()
     batch[POSE][0, 1, 2, 0] = float("nan")
-    with pytest.raises(ValueError, match=r"`observation.objects.pose` \(present objects\) contains NaN or inf \(batch samples \[0\]\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"`observation.objects.pose` \(present objects\) contains NaN or inf \(batch samples \[0\]\)",
+    ):
         model.forward(batch)
 
 
@@ -174,7 +184,7 @@ def test_wrong_action_padding_shape_names_the_key():
         policy().forward(batch)
 
 
-# --- property-based: any batch size and masks ----------------------------------------------------------------
+# --- property-based: any batch size and masks ---------------------------------------------------------------
 
 TASKS = st.sampled_from(["push the block", "", "  ", "open the drawer " * 10])
 
@@ -187,11 +197,13 @@ TASKS = st.sampled_from(["push the block", "", "  ", "open the drawer " * 10])
 def test_any_shapes_and_masks_give_finite_losses_that_ignore_masked_content(batch_size, data):
     model = object_policy()
     chunk = model.config.chunk_size
-    future_pad = data.draw(st.lists(st.booleans(), min_size=batch_size, max_size=batch_size), label="future_pad")
-    action_pad = data.draw(st.lists(st.lists(st.booleans(), min_size=chunk, max_size=chunk), min_size=batch_size,
-                                    max_size=batch_size), label="action_pad")
+    future_pad = data.draw(st.lists(st.booleans(), min_size=batch_size, max_size=batch_size),
+                           label="future_pad")
+    action_pad = data.draw(st.lists(st.lists(st.booleans(), min_size=chunk, max_size=chunk),
+                                    min_size=batch_size, max_size=batch_size), label="action_pad")
     present = data.draw(st.lists(st.lists(st.lists(st.booleans(), min_size=NUM_OBJECTS, max_size=NUM_OBJECTS),
-                                          min_size=2, max_size=2), min_size=batch_size, max_size=batch_size), label="present")
+                                          min_size=2, max_size=2),
+                                 min_size=batch_size, max_size=batch_size), label="present")
     tasks = data.draw(st.lists(TASKS, min_size=batch_size, max_size=batch_size), label="tasks")
 
     batch = add_objects(training_batch(model.config, batch_size=batch_size, seed=batch_size), seed=batch_size)
@@ -199,7 +211,8 @@ def test_any_shapes_and_masks_give_finite_losses_that_ignore_masked_content(batc
     batch["action_is_pad"] = torch.tensor(action_pad)
     batch[PRESENT] = torch.tensor(present, dtype=torch.float32)
     batch["task"] = tasks
-    before = {k: v.clone() for k, v in model.state_dict().items()}  # the running target centres move in forward
+    # the running target centres move in forward
+    before = {k: v.clone() for k, v in model.state_dict().items()}
     loss, info = seeded(model.forward, batch)
     after = {k: v.clone() for k, v in model.state_dict().items()}
     assert torch.isfinite(loss)

@@ -1,7 +1,7 @@
-"""The policy learns: on a tiny deterministic task the flow-matching loss falls and sampled chunks reach the expert."""
+"""The policy learns: on a tiny deterministic task the flow-matching loss falls and sampled chunks reach the
+expert."""
 
 import torch
-
 from policy_helpers import IMAGE, tiny_policy
 
 
@@ -19,7 +19,7 @@ def test_flow_matching_learns_a_deterministic_expert():
     chunk = policy.config.chunk_size
     image = torch.rand(1, 3, 32, 32)
     losses = []
-    for step in range(250):
+    for _ in range(250):
         state = torch.rand(64, 3) * 2 - 1
         batch = {IMAGE: image.expand(64, -1, -1, -1), "observation.state": state, "task": ["reach"] * 64,
                  "action": expert_chunk(state, chunk)}
@@ -33,16 +33,20 @@ def test_flow_matching_learns_a_deterministic_expert():
 
     state = torch.rand(32, 3) * 2 - 1
     torch.manual_seed(1)
-    sampled = policy.predict_action_chunk({IMAGE: image.expand(32, -1, -1, -1), "observation.state": state, "task": ["reach"] * 32})
+    sampled = policy.predict_action_chunk(
+        {IMAGE: image.expand(32, -1, -1, -1), "observation.state": state, "task": ["reach"] * 32}
+    )
     error = (sampled - expert_chunk(state, chunk)).abs().mean().item()
     assert error < 0.1, error
 
 
 def test_object_alignment_learns_each_samples_future_poses_beyond_the_slot_mean():
-    """Psi learns poses that differ per sample, beyond the slot mean (the collapse solution) that a broken path
-    would stay at. Learning is slow here (random images, noisy flow-matching inputs): the margins are modest."""
-    from lerobot_awm.alignment import target_spread
+    """Psi learns poses that differ per sample, beyond the slot mean (the collapse solution) that a broken
+    path would stay at. Learning is slow here (random images, noisy flow-matching inputs): the margins are
+    modest."""
     from policy_helpers import add_objects, tiny_object_policy, training_batch
+
+    from lerobot_awm.alignment import target_spread
 
     policy = tiny_object_policy(global_alignment=False, loss_weighting="fixed", object_alignment_weight=1.0)
     batch = add_objects(training_batch(policy.config, batch_size=16, seed=3), seed=3)
@@ -52,8 +56,12 @@ def test_object_alignment_learns_each_samples_future_poses_beyond_the_slot_mean(
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-    targets = policy.object_embedding(batch["observation.objects.pose"], batch["observation.objects.class_id"])
-    spread = target_spread(targets.flatten(0, 1), torch.ones(targets.shape[:-1], dtype=torch.bool).flatten(0, 1))
+    targets = policy.model.object_alignment.embedding(
+        batch["observation.objects.pose"], batch["observation.objects.class_id"]
+    )
+    spread = target_spread(
+        targets.flatten(0, 1), torch.ones(targets.shape[:-1], dtype=torch.bool).flatten(0, 1)
+    )
     assert info["obj_cosine"] > spread + 0.05, (info["obj_cosine"], spread)
     # The readout, trained alongside, reads the predictions back as positions better than the slot mean does.
     policy.predict_action_chunk(batch)  # as at inference: the current frame only

@@ -55,28 +55,28 @@ def test_solver_module_imports_only_torch_and_stdlib():
 # ---------------------------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------------------------
-def _grid(n: int, N: int) -> torch.Tensor:
-    """All simplex points with coordinates in {0, 1/N, ..., 1}: (M, n) float64."""
+def _grid(n: int, divisions: int) -> torch.Tensor:
+    """All simplex points with coordinates in {0, 1/divisions, ..., 1}: (M, n) float64."""
     if n == 2:
-        t = torch.linspace(0, 1, N + 1, dtype=F64)
+        t = torch.linspace(0, 1, divisions + 1, dtype=F64)
         return torch.stack([t, 1 - t], 1)
-    i, j = torch.meshgrid(torch.arange(N + 1), torch.arange(N + 1), indexing="ij")
-    keep = (i + j) <= N
+    i, j = torch.meshgrid(torch.arange(divisions + 1), torch.arange(divisions + 1), indexing="ij")
+    keep = (i + j) <= divisions
     i, j = i[keep].to(F64), j[keep].to(F64)
-    return torch.stack([i, j, N - i - j], 1) / N
+    return torch.stack([i, j, divisions - i - j], 1) / divisions
 
 
 GRID = {2: _grid(2, 20000), 3: _grid(3, 300)}
 
 
 def _gram(grads) -> torch.Tensor:
-    X = torch.stack([g.reshape(-1).to(F64) for g in grads])
-    return X @ X.T
+    stacked = torch.stack([g.reshape(-1).to(F64) for g in grads])
+    return stacked @ stacked.T
 
 
-def _quad(G: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
-    """lambda^T G lambda, batched over leading dims of lam."""
-    return ((lam @ G) * lam).sum(-1)
+def _quad(gram: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
+    """lambda^T gram lambda, batched over leading dims of lam."""
+    return ((lam @ gram) * lam).sum(-1)
 
 
 def _assert_simplex(lam: torch.Tensor, n: int, tol: float = 1e-12):
@@ -91,11 +91,11 @@ def _assert_kkt(grads, lam, rtol: float = 1e-9):
 
     These are exactly the KKT conditions of min |d|^2 over the simplex, so passing certifies that
     lam is a global minimiser (not just a feasible point)."""
-    X = torch.stack([g.reshape(-1).to(F64) for g in grads])
-    d = lam.to(F64) @ X
+    stacked = torch.stack([g.reshape(-1).to(F64) for g in grads])
+    d = lam.to(F64) @ stacked
     dd = float(d @ d)
-    gd = X @ d  # (n,)
-    scale = float((X * X).sum(1).max())
+    gd = stacked @ d  # (n,)
+    scale = float((stacked * stacked).sum(1).max())
     tol = rtol * max(scale, 1e-300)
     assert (gd >= dd - tol).all(), (gd, dd)
     active = lam > 1e-7
@@ -127,15 +127,15 @@ def test_agrees_with_brute_force_grid(n):
         grads = _random_case(gen, n)
         lam = min_norm_weights(grads).to(F64)
         _assert_simplex(lam, n)
-        G = _gram(grads)
-        scale = float(G.diagonal().max())
-        vals = _quad(G, GRID[n])
+        gram = _gram(grads)
+        scale = float(gram.diagonal().max())
+        vals = _quad(gram, GRID[n])
         f_grid, k = vals.min(0)
-        f = float(_quad(G, lam))
+        f = float(_quad(gram, lam))
         # never worse than the best grid point (the grid contains every vertex and edge endpoint)
         assert f <= float(f_grid) + 1e-10 * scale, (grads, lam, GRID[n][k])
         # and where the minimiser is unique and well conditioned, it is near the grid argmin
-        evals = torch.linalg.eigvalsh(G / scale)
+        evals = torch.linalg.eigvalsh(gram / scale)
         if float(evals.min()) > 0.05:
             assert (lam - GRID[n][k]).abs().max() <= 0.05, (lam, GRID[n][k])
         _assert_kkt(grads, lam)
@@ -182,13 +182,13 @@ def test_from_gram_matches_grad_version_and_is_scale_invariant():
     for n in (2, 3):
         for _ in range(50):
             grads = _random_case(gen, n)
-            G = _gram(grads)
-            lam = min_norm_weights_from_gram(G)
+            gram = _gram(grads)
+            lam = min_norm_weights_from_gram(gram)
             assert torch.allclose(lam, min_norm_weights(grads), atol=1e-9)
-            scale = float(G.diagonal().max())
-            unique = float(torch.linalg.eigvalsh(G / scale).min()) > 1e-3  # strictly convex QP
+            scale = float(gram.diagonal().max())
+            unique = float(torch.linalg.eigvalsh(gram / scale).min()) > 1e-3  # strictly convex QP
             for c in (1e-30, 1e30):
-                lam_c = min_norm_weights_from_gram(c * G)
+                lam_c = min_norm_weights_from_gram(c * gram)
                 _assert_simplex(lam_c, n)
                 _assert_kkt(grads, lam_c)  # optimal for the unscaled problem too
                 if unique:
@@ -309,11 +309,11 @@ def test_overflowing_gram_and_float32_inputs():
 
 
 def test_from_gram_non_finite_entries():
-    G = torch.tensor([[1.0, 0.2, float("nan")], [0.2, 2.0, 0.1], [float("nan"), 0.1, 3.0]], dtype=F64)
-    lam = min_norm_weights_from_gram(G)  # broken pair (0, 2): both dropped
+    gram = torch.tensor([[1.0, 0.2, float("nan")], [0.2, 2.0, 0.1], [float("nan"), 0.1, 3.0]], dtype=F64)
+    lam = min_norm_weights_from_gram(gram)  # broken pair (0, 2): both dropped
     assert torch.equal(lam, torch.tensor([0.0, 1.0, 0.0], dtype=F64))
-    G = torch.full((3, 3), float("nan"), dtype=F64)
-    assert torch.allclose(min_norm_weights_from_gram(G), torch.full((3,), 1 / 3, dtype=F64))
+    gram = torch.full((3, 3), float("nan"), dtype=F64)
+    assert torch.allclose(min_norm_weights_from_gram(gram), torch.full((3,), 1 / 3, dtype=F64))
 
 
 def test_nan_loss_drops_its_gradient():
@@ -349,16 +349,16 @@ def test_loss_and_loss_plus_normalisation():
     for n in (2, 3):
         for _ in range(30):
             g = torch.randn(n, 5, generator=gen, dtype=F64) + 0.3
-            L = torch.rand(n, generator=gen, dtype=F64) * 5 + 0.1
-            lam = min_norm_weights(list(g), normalize="loss", losses=L)
-            assert torch.allclose(lam, min_norm_weights(list(g / L[:, None])), atol=1e-9)
-            lam = min_norm_weights(list(g), normalize="loss+", losses=list(L))  # list of 0-d tensors
-            ref = min_norm_weights(list(g / (L[:, None] * g.norm(dim=1, keepdim=True))))
+            losses = torch.rand(n, generator=gen, dtype=F64) * 5 + 0.1
+            lam = min_norm_weights(list(g), normalize="loss", losses=losses)
+            assert torch.allclose(lam, min_norm_weights(list(g / losses[:, None])), atol=1e-9)
+            lam = min_norm_weights(list(g), normalize="loss+", losses=list(losses))  # list of 0-d tensors
+            ref = min_norm_weights(list(g / (losses[:, None] * g.norm(dim=1, keepdim=True))))
             assert torch.allclose(lam, ref, atol=1e-9)
-            nrm = gradient_normalizers(list(g), "loss+", losses=L.tolist())
-            assert torch.allclose(nrm, L * g.norm(dim=1))
+            nrm = gradient_normalizers(list(g), "loss+", losses=losses.tolist())
+            assert torch.allclose(nrm, losses * g.norm(dim=1))
             assert torch.allclose(gradient_normalizers(list(g), "l2"), g.norm(dim=1))
-            assert torch.allclose(gradient_normalizers(list(g), "loss", losses=L), L)
+            assert torch.allclose(gradient_normalizers(list(g), "loss", losses=losses), losses)
             assert torch.equal(gradient_normalizers(list(g)), torch.ones(n, dtype=F64))
 
 
@@ -371,9 +371,9 @@ def test_normalised_weights_over_normalisers_keep_common_descent():
                 g = (torch.randn(n, 8, generator=gen, dtype=F64) + 0.5) * torch.exp(
                     2 * torch.randn(n, 1, generator=gen, dtype=F64)
                 )
-                L = (torch.rand(n, generator=gen, dtype=F64) + 0.05).tolist()
-                lam = min_norm_weights(list(g), normalize=mode, losses=L)
-                w = lam / gradient_normalizers(list(g), mode, losses=L)
+                losses = (torch.rand(n, generator=gen, dtype=F64) + 0.05).tolist()
+                lam = min_norm_weights(list(g), normalize=mode, losses=losses)
+                w = lam / gradient_normalizers(list(g), mode, losses=losses)
                 step = (w / w.sum()) @ g
                 assert ((g @ step) >= -1e-9 * float((g * g).sum(1).max())).all()
 
@@ -460,10 +460,10 @@ def test_property_exact_minimiser(grads):
     n = len(grads)
     _assert_simplex(lam, n)
     _assert_kkt(grads, lam, rtol=1e-8)
-    G = _gram(grads)
+    gram = _gram(grads)
     # no vertex or grid point is better
-    assert float(_quad(G, lam)) <= float(_quad(G, GRID[n][:: 7 if n == 3 else 50]).min()) + 1e-9 * float(
-        G.diagonal().max()
+    assert float(_quad(gram, lam)) <= (
+        float(_quad(gram, GRID[n][:: 7 if n == 3 else 50]).min()) + 1e-9 * float(gram.diagonal().max())
     )
 
 

@@ -5,12 +5,20 @@ import json
 import numpy as np
 import pytest
 import torch
+from policy_helpers import (
+    IMAGE,
+    OBJECT_KEYS,
+    add_objects,
+    inference_batch,
+    tiny_config,
+    tiny_object_policy,
+    training_batch,
+)
 
 from lerobot_awm.loss_weighting import combine_losses
 from lerobot_awm.mgda import min_norm_weights
-from lerobot_awm.object_alignment import ObjectReadout, readout_loss
+from lerobot_awm.object_alignment import ObjectReadout, ReadoutTargets, readout_loss
 from lerobot_awm.rationale import decode_rationales, draw_rationale
-from policy_helpers import IMAGE, OBJECT_KEYS, add_objects, inference_batch, tiny_config, tiny_object_policy, training_batch
 
 
 def object_batch(policy, seed=0):
@@ -38,10 +46,11 @@ def test_object_losses_train_decoder_and_readout_without_touching_targets(source
     assert torch.isfinite(loss)
     assert {"loss_obj", "obj_cosine", "loss_readout", "weight_obj"} <= set(info)
     loss.backward()
-    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.object_decoder.parameters())
-    assert all(p.grad is not None for p in policy.object_readout.parameters())
-    assert list(policy.object_embedding.parameters()) == []  # fixed map: buffers only
-    assert all(p.grad is None for p in policy.target_encoder.parameters())
+    decoder = policy.model.object_alignment.decoder
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in decoder.parameters())
+    assert all(p.grad is not None for p in policy.model.object_alignment.readout.parameters())
+    assert list(policy.model.object_alignment.embedding.parameters()) == []  # fixed map: buffers only
+    assert all(p.grad is None for p in policy.model.target_encoder.parameters())
 
 
 def test_absent_or_padded_objects_contribute_nothing():
@@ -63,7 +72,9 @@ def test_absent_or_padded_objects_contribute_nothing():
 def test_inference_is_identical_without_object_annotations():
     policy = tiny_object_policy()
     batch = inference_batch(policy.config)
-    with_objects = add_objects({**batch, "observation.state": batch["observation.state"][:, None].expand(-1, 2, -1)})
+    with_objects = add_objects(
+        {**batch, "observation.state": batch["observation.state"][:, None].expand(-1, 2, -1)}
+    )
     with_objects = {**batch, **{k: with_objects[k][:, 0] for k in OBJECT_KEYS}}
     noise = torch.randn(2, policy.config.chunk_size, 2)
     torch.testing.assert_close(policy.predict_action_chunk(batch, noise=noise),
@@ -77,7 +88,10 @@ def test_mgda_weights_are_computed_in_forward_and_logged(mode):
     weights = [info["weight_fm"], info["weight_align"], info["weight_obj"]]
     assert all(np.isfinite(weights)) and all(w >= 0 for w in weights)
     assert sum(weights) == pytest.approx(3.0, rel=1e-5)
-    expected = sum(w * info[f"loss_{n}"] for w, n in zip(weights, ["fm", "align", "obj"])) + info["loss_readout"]
+    expected = (
+        sum(w * info[f"loss_{n}"] for w, n in zip(weights, ["fm", "align", "obj"], strict=True))
+        + info["loss_readout"]
+    )
     assert loss.item() == pytest.approx(expected, rel=1e-5)
     loss.backward()  # the graph survives the per-loss autograd.grad calls
     with torch.no_grad():
@@ -93,7 +107,7 @@ def test_exact_mode_weights_give_a_common_descent_direction():
     grads = [torch.autograd.grad(v, w, retain_graph=True)[0] for v in losses.values()]
     lam = torch.tensor([weights[n] for n in losses]) / 3
     torch.testing.assert_close(lam, min_norm_weights(grads).float(), atol=1e-5, rtol=1e-5)
-    d = sum(l * g for l, g in zip(lam, grads))
+    d = sum(weight * g for weight, g in zip(lam, grads, strict=True))
     for g in grads:
         assert float(g @ d) >= float(d @ d) - 1e-5
 
@@ -105,8 +119,8 @@ def test_action_free_batch_trains_only_the_alignment_losses():
     loss, info = policy.forward(batch)
     assert "loss_fm" not in info and {"loss_align", "loss_obj"} <= set(info)
     loss.backward()
-    assert policy.action_head.future_tokens.grad is not None
-    assert policy.action_head.action_out.weight.grad is None  # the velocity output is never used
+    assert policy.model.action_head.future_tokens.grad is not None
+    assert policy.model.action_head.action_out.weight.grad is None  # the velocity output is never used
 
 
 def test_rationale_after_select_action_and_written_per_episode(tmp_path):
@@ -123,7 +137,9 @@ def test_rationale_after_select_action_and_written_per_episode(tmp_path):
     policy.reset()
     policy.select_action(batch)
     files = sorted(p.name for p in (tmp_path / "rationales").iterdir())
-    assert files == ["episode_0000_env0.json", "episode_0000_env1.json", "episode_0001_env0.json", "episode_0001_env1.json"]
+    assert files == [
+        "episode_0000_env0.json", "episode_0000_env1.json", "episode_0001_env0.json", "episode_0001_env1.json"
+    ]
     assert len(json.loads((tmp_path / "rationales" / "episode_0000_env0.json").read_text())["chunks"]) == 2
 
 
@@ -138,13 +154,15 @@ def readouts(positions, classes, centers, present=None):
     for k, c in enumerate(classes):
         logits[0, k, c] = 10.0
     presence = torch.tensor([[5.0 if p else -5.0 for p in (present or [True] * len(classes))]])
-    return {"position": torch.tensor([positions]), "class_logits": logits, "box_center": torch.tensor([centers]),
-            "presence_logit": presence}
+    return {"position": torch.tensor([positions]), "class_logits": logits,
+            "box_center": torch.tensor([centers]), "presence_logit": presence}
 
 
 def test_decoded_rationale_says_which_object_moves_where():
-    now = readouts([[0.0, 0.0, 0.1], [0.1, 0.0, 0.0], [0.3, 0.2, 0.0]], [0, 1, 2], [[[0.2, 0.2]], [[0.4, 0.4]], [[0.7, 0.6]]])
-    future = readouts([[0.1, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0]], [0, 1, 2], [[[0.4, 0.4]], [[0.7, 0.6]], [[0.7, 0.6]]])
+    now = readouts([[0.0, 0.0, 0.1], [0.1, 0.0, 0.0], [0.3, 0.2, 0.0]], [0, 1, 2],
+                   [[[0.2, 0.2]], [[0.4, 0.4]], [[0.7, 0.6]]])
+    future = readouts([[0.1, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0]], [0, 1, 2],
+                      [[[0.4, 0.4]], [[0.7, 0.6]], [[0.7, 0.6]]])
     (rationale,) = decode_rationales(now, future, ["image"], move_threshold=0.02)
     assert rationale["sentence"] == "the puck moves onto the goal"
     assert rationale["moving"] == ["puck", "gripper"]
@@ -152,9 +170,11 @@ def test_decoded_rationale_says_which_object_moves_where():
     frame = np.zeros((64, 64, 3), dtype=np.uint8)
     drawn = draw_rationale(frame, rationale, "image")
     assert drawn.shape == frame.shape and drawn.any()
-    same_class = readouts([[0.0, 0.0, 0.1], [0.1, 0.0, 0.0], [0.3, 0.2, 0.0]], [1, 1, 2], [[[0.2, 0.2]], [[0.4, 0.4]], [[0.7, 0.6]]])
-    (confused,) = decode_rationales(same_class, readouts([[0.0, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0]], [1, 1, 2],
-                                    [[[0.4, 0.4]], [[0.7, 0.6]], [[0.7, 0.6]]]), ["image"], move_threshold=0.02)
+    same_class = readouts([[0.0, 0.0, 0.1], [0.1, 0.0, 0.0], [0.3, 0.2, 0.0]], [1, 1, 2],
+                          [[[0.2, 0.2]], [[0.4, 0.4]], [[0.7, 0.6]]])
+    same_class_future = readouts([[0.0, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0]], [1, 1, 2],
+                                 [[[0.4, 0.4]], [[0.7, 0.6]], [[0.7, 0.6]]])
+    (confused,) = decode_rationales(same_class, same_class_future, ["image"], move_threshold=0.02)
     assert confused["sentence"] == "the puck moves onto the goal"  # not "onto the puck": same class
     still = decode_rationales(now, now, ["image"], move_threshold=0.02)[0]
     assert still["sentence"] == "nothing moves" and not draw_rationale(frame, still, "image")[:50].any()
@@ -163,10 +183,12 @@ def test_decoded_rationale_says_which_object_moves_where():
 def test_rationales_never_speak_of_slots_read_as_empty():
     centers = [[[0.2, 0.2]], [[0.4, 0.4]], [[0.7, 0.6]], [[0.1, 0.9]]]
     positions_now = [[0.0, 0.0, 0.1], [0.1, 0.0, 0.0], [0.3, 0.2, 0.0], [0.0, 0.5, 0.0]]
-    positions_future = [[0.0, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0], [0.6, 0.9, 0.4]]  # slot 3 moves the most
+    # slot 3 moves the most
+    positions_future = [[0.0, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0], [0.6, 0.9, 0.4]]
     present = [True, True, False, False]  # the goal (slot 2) and slot 3 are read as empty
     (rationale,) = decode_rationales(readouts(positions_now, [0, 1, 2, 5], centers, present),
-                                     readouts(positions_future, [0, 1, 2, 5], centers, present), ["image"], move_threshold=0.02)
+                                     readouts(positions_future, [0, 1, 2, 5], centers, present), ["image"],
+                                     move_threshold=0.02)
     assert rationale["moving"] == ["puck"]  # not the phantom button of slot 3
     assert rationale["sentence"] == "the puck moves forward"  # not "onto the goal": no goal is held
     assert [obj["present"] for obj in rationale["objects"]] == present
@@ -180,17 +202,21 @@ def test_readout_learns_which_slots_hold_an_object():
     embeddings = torch.randn(64, 3, 16)
     present = embeddings[..., 0] > 0  # (B, K): decodable from the embedding
     unpadded = torch.ones_like(present)
-    zeros = torch.zeros(64, 3)
+
+    def targets(valid, present, unpadded):
+        return ReadoutTargets(pose=torch.zeros(64, 3, 7), class_id=torch.zeros(64, 3),
+                              box_centers=torch.zeros(64, 3, 1, 2),
+                              box_visible=torch.zeros(64, 3, 1, dtype=torch.bool),
+                              valid=valid, present=present, unpadded=unpadded)
+
     for _ in range(200):
-        loss = readout_loss(readout, embeddings, torch.zeros(64, 3, 7), zeros, torch.zeros(64, 3, 1, 2),
-                            torch.zeros(64, 3, 1, dtype=torch.bool), present, present, unpadded)
+        loss = readout_loss(readout, embeddings, targets(present, present, unpadded))
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
     accuracy = ((readout(embeddings)["presence_logit"] > 0) == present).float().mean().item()
     assert accuracy > 0.95
-    padded = [readout_loss(readout, embeddings, torch.zeros(64, 3, 7), zeros, torch.zeros(64, 3, 1, 2),
-                           torch.zeros(64, 3, 1, dtype=torch.bool), present, labels, torch.zeros_like(present))
+    padded = [readout_loss(readout, embeddings, targets(present, labels, torch.zeros_like(present)))
               for labels in (present, ~present)]
     assert padded[0].item() == padded[1].item()  # padded frames add no presence loss, whatever their labels
 
@@ -198,8 +224,10 @@ def test_readout_learns_which_slots_hold_an_object():
 def test_rationales_are_decoded_only_when_read(monkeypatch):
     policy = tiny_object_policy()
     calls = []
-    original = policy.object_decoder.forward
-    monkeypatch.setattr(policy.object_decoder, "forward", lambda x: calls.append(x.shape) or original(x))
+    original = policy.model.object_alignment.decoder.forward
+    monkeypatch.setattr(
+        policy.model.object_alignment.decoder, "forward", lambda x: calls.append(x.shape) or original(x)
+    )
     batch = inference_batch(policy.config)
     policy.predict_action_chunk(batch)
     assert calls == [] and policy.last_future_activations.shape == (2, policy.config.num_future_tokens, 32)

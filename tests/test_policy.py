@@ -4,9 +4,9 @@ import copy
 
 import pytest
 import torch
+from policy_helpers import IMAGE, inference_batch, tiny_config, tiny_policy, training_batch
 
 from lerobot_awm import AWMVLAPolicy
-from policy_helpers import IMAGE, inference_batch, tiny_config, tiny_policy, training_batch
 
 
 def seeded_forward(policy, batch, seed=0):
@@ -29,27 +29,32 @@ def test_forward_backward_reaches_world_model_and_encoder_but_not_target():
     loss.backward()
 
     def grad_norm(module_or_param):
-        params = [module_or_param] if isinstance(module_or_param, torch.nn.Parameter) else list(module_or_param.parameters())
+        if isinstance(module_or_param, torch.nn.Parameter):
+            params = [module_or_param]
+        else:
+            params = list(module_or_param.parameters())
         return sum(p.grad.abs().sum().item() for p in params if p.grad is not None)
 
-    assert grad_norm(policy.action_head.future_tokens) > 0
-    assert grad_norm(policy.future_projector) > 0
-    assert grad_norm(policy.vl_encoder.cameras.tokenizer) > 0
-    assert grad_norm(policy.vl_encoder.language_proj) > 0
-    assert all(p.grad is None and not p.requires_grad for p in policy.target_encoder.parameters())
-    assert not any(p is q for p in policy.get_optim_params() for q in policy.target_encoder.parameters())
+    assert grad_norm(policy.model.action_head.future_tokens) > 0
+    assert grad_norm(policy.model.global_alignment.projector) > 0
+    assert grad_norm(policy.model.vl_encoder.cameras.tokenizer) > 0
+    assert grad_norm(policy.model.vl_encoder.language_proj) > 0
+    assert all(p.grad is None and not p.requires_grad for p in policy.model.target_encoder.parameters())
+    assert not any(
+        p is q for p in policy.get_optim_params() for q in policy.model.target_encoder.parameters()
+    )
 
 
 def test_update_moves_target_by_exactly_the_ema_rule():
     policy = tiny_policy(ema_decay=0.9)
     with torch.no_grad():
-        for p in policy.vl_encoder.parameters():
+        for p in policy.model.vl_encoder.parameters():
             p.add_(torch.randn_like(p))
-    target_before = copy.deepcopy(policy.target_encoder.state_dict())
+    target_before = copy.deepcopy(policy.model.target_encoder.state_dict())
     policy.update()
-    online = policy.vl_encoder.state_dict()
+    online = policy.model.vl_encoder.state_dict()
     moved = 0
-    for name, after in policy.target_encoder.state_dict().items():
+    for name, after in policy.model.target_encoder.state_dict().items():
         expected = 0.9 * target_before[name] + 0.1 * online[name]
         torch.testing.assert_close(after, expected, rtol=1e-6, atol=1e-7)
         moved += int(not torch.equal(after, target_before[name]))
@@ -58,12 +63,12 @@ def test_update_moves_target_by_exactly_the_ema_rule():
 
 def test_frozen_target_never_moves():
     policy = tiny_policy(ema_decay=1.0)
-    before = copy.deepcopy(policy.target_encoder.state_dict())
+    before = copy.deepcopy(policy.model.target_encoder.state_dict())
     with torch.no_grad():
-        for p in policy.vl_encoder.parameters():
+        for p in policy.model.vl_encoder.parameters():
             p.add_(1.0)
     policy.update()
-    for name, value in policy.target_encoder.state_dict().items():
+    for name, value in policy.model.target_encoder.state_dict().items():
         assert torch.equal(value, before[name])
 
 
@@ -111,9 +116,11 @@ def test_inference_reads_no_future_frame_and_runs_no_target_encoder(monkeypatch)
     batch = inference_batch(policy.config)
     noise = torch.randn(2, policy.config.chunk_size, 2)
     calls = []
-    monkeypatch.setattr(policy.target_encoder, "forward", lambda *a, **k: calls.append(1))
+    monkeypatch.setattr(policy.model.target_encoder, "forward", lambda *a, **k: calls.append(1))
     plain = policy.predict_action_chunk(batch, noise=noise)
-    with_future = {**batch, IMAGE: torch.stack([batch[IMAGE], torch.full_like(batch[IMAGE], float("nan"))], dim=1)}
+    with_future = {
+        **batch, IMAGE: torch.stack([batch[IMAGE], torch.full_like(batch[IMAGE], float("nan"))], dim=1)
+    }
     poisoned = policy.predict_action_chunk(with_future, noise=noise)
     assert plain.shape == (2, policy.config.chunk_size, 2)
     assert torch.isfinite(plain).all()
@@ -126,7 +133,7 @@ def test_policy_only_requests_no_future_frames_and_has_no_alignment_parts():
     assert config.observation_delta_indices is None
     assert tiny_config().observation_delta_indices == [0, 3]
     policy = AWMVLAPolicy(config)
-    assert not hasattr(policy, "target_encoder") and not hasattr(policy, "future_projector")
+    assert policy.model.target_encoder is None and policy.model.global_alignment is None
     loss, info = policy.forward(training_batch(config, with_future=False))
     assert torch.isfinite(loss) and "loss_align" not in info
 
@@ -159,14 +166,15 @@ def test_save_and_load_give_identical_actions(tmp_path):
     loaded = AWMVLAPolicy.from_pretrained(tmp_path)
     batch = inference_batch(policy.config)
     noise = torch.randn(2, policy.config.chunk_size, 2)
-    torch.testing.assert_close(policy.predict_action_chunk(batch, noise=noise), loaded.predict_action_chunk(batch, noise=noise), rtol=0, atol=0)
-    for name, value in policy.target_encoder.state_dict().items():
-        assert torch.equal(value, loaded.target_encoder.state_dict()[name])
+    torch.testing.assert_close(policy.predict_action_chunk(batch, noise=noise),
+                               loaded.predict_action_chunk(batch, noise=noise), rtol=0, atol=0)
+    for name, value in policy.model.target_encoder.state_dict().items():
+        assert torch.equal(value, loaded.model.target_encoder.state_dict()[name])
 
 
 def test_instruction_embeddings_are_cached_and_bounded():
     policy = tiny_policy(instruction_cache_size=3)
-    embedder = policy.instructions
+    embedder = policy.model.instructions
     calls = []
     original = embedder._encode
     embedder._encode = lambda texts: calls.append(list(texts)) or original(texts)
@@ -188,7 +196,8 @@ def test_pretrained_vision_backbone_loads_a_local_model(tmp_path):
     policy = tiny_policy(vision_backbone="pretrained", pretrained_vision_model=str(tmp_path))
     loss, _ = policy.forward(training_batch(policy.config))
     loss.backward()
-    assert policy.vl_encoder.cameras.tokenizer.model.embeddings.patch_embeddings.projection.weight.grad is not None
+    embeddings = policy.model.vl_encoder.cameras.tokenizer.model.embeddings
+    assert embeddings.patch_embeddings.projection.weight.grad is not None
     assert policy.predict_action_chunk(inference_batch(policy.config)).shape == (2, 4, 2)
 
 

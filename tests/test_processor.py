@@ -2,9 +2,9 @@
 
 import torch
 from lerobot.policies.factory import make_pre_post_processors
+from policy_helpers import IMAGE, object_features, tiny_config
 
 from lerobot_awm import make_awm_vla_pre_post_processors
-from policy_helpers import IMAGE, object_features, tiny_config
 
 STATS = {
     IMAGE: {"mean": torch.zeros(3, 1, 1), "std": torch.ones(3, 1, 1)},
@@ -21,7 +21,8 @@ def make_pipelines():
 
 
 def observation():
-    return {IMAGE: torch.linspace(0, 1, 3 * 32 * 32).view(3, 32, 32), "observation.state": torch.tensor([3.0, 2.0, 1.0]),
+    return {IMAGE: torch.linspace(0, 1, 3 * 32 * 32).view(3, 32, 32),
+            "observation.state": torch.tensor([3.0, 2.0, 1.0]),
             "observation.objects.pose": torch.ones(3, 7), "task": "push the block"}
 
 
@@ -40,7 +41,8 @@ def test_pipelines_round_trip_through_save_and_load(tmp_path):
     post.save_pretrained(tmp_path)
     config = tiny_config()
     config.input_features.update(object_features())
-    pre2, post2 = make_pre_post_processors(config, pretrained_path=str(tmp_path))  # how lerobot-eval loads them
+    # how lerobot-eval loads them
+    pre2, post2 = make_pre_post_processors(config, pretrained_path=str(tmp_path))
     a, b = pre(observation()), pre2(observation())
     for key in (IMAGE, "observation.state", "observation.objects.pose"):
         torch.testing.assert_close(a[key], b[key])

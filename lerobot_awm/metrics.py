@@ -1,0 +1,92 @@
+"""Scores of what the world model says, shared by `diagnose` (held-out frames) and `explain` (closed loop).
+
+Each score comes with what a prediction that ignores the input would get (another sample's target, each slot's
+mean position, the majority answer), since a score alone says little.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+
+
+def matched_and_shuffled(
+    predicted: torch.Tensor, target: torch.Tensor, valid: torch.Tensor
+) -> tuple[list, list]:
+    """Cosines (over valid rows) with each sample's own target and with the next sample's.
+
+    predicted, target: (B, T, D); valid: (B, T) bool.
+    """
+    matched = F.cosine_similarity(predicted, target, dim=-1)
+    shuffled = F.cosine_similarity(predicted, target.roll(1, dims=0), dim=-1)
+    both = valid & valid.roll(1, dims=0)
+    return matched[valid].tolist(), shuffled[both].tolist()
+
+
+def mean_or_none(values) -> float | None:
+    return float(np.mean(values)) if len(values) else None
+
+
+def motion_metrics(
+    real_now: np.ndarray,
+    real_future: np.ndarray,
+    predicted_now: np.ndarray,
+    predicted_future: np.ndarray,
+    scored: np.ndarray,
+    threshold: float,
+    said_moves: np.ndarray | None = None,
+) -> dict:
+    """Does the prediction say which objects move, and where to?
+
+    Positions (N, K, 3); scored (N, K) bool, the objects to score; `said_moves` (N, K) bool, the prediction's
+    "moves" answers (default: predicted displacement above `threshold`). An object really moves when its real
+    displacement exceeds `threshold`; the direction cosine is taken over the scored objects that really moved.
+    """
+    real_motion, predicted_motion = real_future - real_now, predicted_future - predicted_now
+    really_moves = np.linalg.norm(real_motion, axis=-1) > threshold  # (N, K)
+    if said_moves is None:
+        said_moves = np.linalg.norm(predicted_motion, axis=-1) > threshold
+    movers = scored & really_moves
+    norms = np.linalg.norm(predicted_motion, axis=-1) * np.linalg.norm(real_motion, axis=-1)
+    cosine = (predicted_motion * real_motion).sum(-1) / np.maximum(norms, 1e-9)  # (N, K)
+    any_scored = bool(scored.any())
+    moved_fraction = float(really_moves[scored].mean()) if any_scored else 0.0
+    return {
+        "moving_object_accuracy": float((said_moves == really_moves)[scored].mean()) if any_scored else None,
+        "moving_object_majority_baseline": max(moved_fraction, 1 - moved_fraction) if any_scored else None,
+        "direction_cosine": float(cosine[movers].mean()) if movers.any() else None,
+        "destination_error_m": float(np.linalg.norm(predicted_future - real_future, axis=-1)[scored].mean())
+        if any_scored
+        else None,
+        "moving_objects_scored": int(movers.sum()),
+        "objects_scored": int(scored.sum()),
+        "move_threshold_m": threshold,
+    }
+
+
+def readout_report(real_now, real_future, predicted_now, predicted_future, present, threshold) -> dict:
+    """Position errors now and H steps ahead, against each slot's mean position and (future) against
+    predicting no motion, plus `motion_metrics`.
+
+    All arrays (N, K, 3) except present (N, 2, K) bool (now, future).
+    """
+    now_ok, both_ok = present[:, 0], present[:, 0] & present[:, 1]
+
+    def slot_mean(real, ok):  # (K, 3)
+        return (real * ok[..., None]).sum(0) / np.maximum(ok.sum(0), 1)[:, None]
+
+    def error(predicted, real, ok):
+        return float(np.linalg.norm(predicted - real, axis=-1)[ok].mean())
+
+    motion = motion_metrics(real_now, real_future, predicted_now, predicted_future, both_ok, threshold)
+    return {
+        "position_error_now_m": error(predicted_now, real_now, now_ok),
+        "position_error_now_slot_mean_m": error(slot_mean(real_now, now_ok)[None], real_now, now_ok),
+        "position_error_future_m": motion.pop("destination_error_m"),
+        "position_error_future_slot_mean_m": error(
+            slot_mean(real_future, both_ok)[None], real_future, both_ok
+        ),
+        "position_error_future_if_static_m": error(predicted_now, real_future, both_ok),
+        **motion,
+    }

@@ -1,0 +1,235 @@
+"""The AWM-VLA network: vision-language encoder, flow-matching DiT, EMA target encoder and the objectives.
+
+`AWMVLAPolicy` (modeling_awm_vla.py) wraps it for LeRobot; this module computes the training loss, samples
+action chunks, and exposes what the world model predicts (`probe`) for lerobot_awm.diagnose and .explain.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from lerobot.policies.common.flow_matching import euler_integrate, sample_noise
+from lerobot.utils.constants import ACTION
+from torch import Tensor, nn
+
+from .alignment import ema_update
+from .configuration_awm_vla import AWMVLAConfig
+from .dit import FlowMatchingDiT
+from .inputs import Frames, Observation, read_actions, read_objects, read_observation
+from .language import InstructionEmbedder
+from .loss_weighting import LossWeighting
+from .objectives import (
+    FlowMatchingObjective,
+    GlobalAlignmentObjective,
+    ObjectAlignmentObjective,
+    ObjectiveOutput,
+    TargetView,
+    TrainingPass,
+)
+from .vision import MultiCameraEncoder
+from .vl_encoder import VisionLanguageEncoder
+
+
+@dataclass
+class WorldModelProbe:
+    """What the world model predicts for a batch at inference (current frame only, last Euler step), next
+    to the alignment targets that training would give the same samples. Fields of an objective that is
+    switched off are None.
+    """
+
+    future_activations: Tensor  # (B, M, D)
+    future_valid: Tensor  # (B,) bool: the future frame exists (not episode padding)
+    global_predicted: Tensor | None = None  # (B, M, D) projected activations
+    global_target: Tensor | None = None  # (B, M, D) centred target of the future frame
+    global_target_current: Tensor | None = None  # (B, M, D) centred target of the current frame
+    global_target_raw: Tensor | None = None  # (B, M, D) the future target before centring
+    object_predicted: Tensor | None = None  # (B, 2, K, D) Psi's embeddings of the current and future objects
+    object_target: Tensor | None = None  # (B, 2, K, D)
+    object_valid: Tensor | None = None  # (B, 2, K) bool: the slots L_obj scores
+    object_present: Tensor | None = None  # (B, 2, K) bool: present in an unpadded frame
+    object_pose: Tensor | None = None  # (B, 2, K, 7)
+    readout_now: dict[str, Tensor] | None = None  # ObjectReadout outputs for the current frame's slots
+    readout_future: dict[str, Tensor] | None = None  # and for the future frame's
+
+
+class AWMVLAModel(nn.Module):
+    def __init__(self, config: AWMVLAConfig):
+        super().__init__()
+        self.config = config
+        first_image = next(iter(config.image_features.values()))
+        # Frozen and outside the state dict on purpose (see language.py).
+        self.instructions = InstructionEmbedder(
+            config.language_model_path, config.max_instruction_tokens, config.instruction_cache_size
+        )
+        cameras = MultiCameraEncoder(
+            camera_keys=list(config.image_features),
+            image_shape=tuple(config.image_resize_shape or first_image.shape[1:]),
+            backbone=config.vision_backbone,
+            pretrained_name=config.pretrained_vision_model,
+            cnn_channels=config.cnn_channels,
+            out_dim=config.hidden_dim,
+        )
+        width = dict(
+            dim=config.hidden_dim,
+            num_heads=config.num_heads,
+            mlp_ratio=config.mlp_ratio,
+            dropout=config.dropout,
+        )
+        self.vl_encoder = VisionLanguageEncoder(
+            cameras,
+            language_dim=self.instructions.embed_dim,
+            fuser_layers=config.fuser_layers,
+            qformer_layers=config.qformer_layers,
+            num_queries=config.num_vl_queries,
+            **width,
+        )
+        self.action_head = FlowMatchingDiT(
+            state_dim=config.robot_state_feature.shape[0],
+            action_dim=config.action_feature.shape[0],
+            chunk_size=config.chunk_size,
+            num_future_tokens=config.num_future_tokens,
+            num_layers=config.dit_layers,
+            alignment_layer=config.alignment_layer,
+            **width,
+        )
+        self.flow_matching = FlowMatchingObjective(config)
+        self.global_alignment = GlobalAlignmentObjective(config) if config.global_alignment else None
+        # EMA target g: starts as a copy of the online encoder, never receives gradients.
+        self.target_encoder = (
+            copy.deepcopy(self.vl_encoder).requires_grad_(False) if config.uses_target_encoder else None
+        )
+        self.object_alignment = (
+            ObjectAlignmentObjective(
+                config, cameras.camera_keys, cameras.tokens_per_camera, cameras.grid_shape
+            )
+            if config.object_alignment
+            else None
+        )
+        self.loss_weighting = LossWeighting(
+            config.loss_weighting,
+            config.mgda_normalization,
+            {"fm": 1.0, "align": config.global_alignment_weight, "obj": config.object_alignment_weight},
+        )
+
+    def shared_parameters(self) -> list[nn.Parameter]:
+        """What every loss depends on: the encoder and the DiT up to the alignment layer (exact MGDA)."""
+        return [*self.vl_encoder.parameters(), *self.action_head.shared_parameters()]
+
+    @torch.no_grad()
+    def update_target(self) -> None:
+        """One EMA step of the target encoder towards the online encoder."""
+        if self.target_encoder is not None:
+            ema_update(self.target_encoder, self.vl_encoder, self.config.ema_decay)
+
+    def _language(self, observation: Observation) -> tuple[Tensor, Tensor]:
+        return self.instructions(observation.instructions, self.action_head.action_position.device)
+
+    def sample_actions(
+        self, observation: Observation, noise: Tensor | None = None, future_token_offset: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """An action chunk (B, chunk, A) by `num_inference_steps` Euler steps from `noise`, and the
+        future-token activations (B, M, D) of the last step. Reads the current frame only; the target encoder
+        never runs."""
+        cfg = self.config
+        context = self.vl_encoder(observation.current.images, *self._language(observation))  # (B, Q, D)
+        device = observation.state.device
+        shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
+        if noise is None:
+            noise = sample_noise(shape, device)
+        elif tuple(noise.shape) != shape:
+            raise ValueError(f"awm_vla: `noise` has shape {tuple(noise.shape)}; expected {shape}.")
+        activations: list[Tensor] = []
+
+        def velocity(x_t: Tensor, time: Tensor) -> Tensor:
+            out = self.action_head(observation.state, x_t, time, context, future_token_offset)
+            activations.append(out.future_activations)
+            return out.velocity
+
+        actions = euler_integrate(velocity, noise.to(device), cfg.num_inference_steps)
+        return actions, activations[-1]
+
+    def compute_loss(self, batch: dict) -> tuple[Tensor, dict[str, float]]:
+        """Flow matching plus the alignment losses, combined by the loss weighting.
+
+        A batch without `action` (video only, e.g. human demonstrations) trains the alignment losses alone.
+        """
+        cfg = self.config
+        action_free = ACTION not in batch
+        if action_free and not cfg.uses_future_frames:
+            raise ValueError(
+                f"awm_vla.forward: the batch has no `{ACTION}`; expected (B, {cfg.chunk_size}, action_dim)."
+            )
+        observation = read_observation(batch, cfg, need_future=cfg.uses_future_frames)
+        language = self._language(observation)
+        context = self.vl_encoder(observation.current.images, *language)  # (B, Q, D)
+        targets = None if action_free else read_actions(batch, cfg, observation.batch_size)
+        shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
+        noised = self.flow_matching.noise(targets, shape, observation.state.device)
+        dit = self.action_head(observation.state, noised.noisy, noised.time, context)
+
+        def encode_target(frames: Frames) -> TargetView:
+            with torch.no_grad():
+                return TargetView(*self.target_encoder(frames.images, *language, return_camera_tokens=True))
+
+        future_view = encode_target(observation.future) if self.target_encoder is not None else None
+        step = TrainingPass(batch, observation, noised, dit, encode_target, future_view)
+        objectives = [self.global_alignment, self.object_alignment]
+        if not action_free:
+            objectives.insert(0, self.flow_matching)
+        outputs: dict[str, ObjectiveOutput] = {o.name: o(step) for o in objectives if o is not None}
+
+        losses = {name: out.loss for name, out in outputs.items()}
+        loss, weights = self.loss_weighting.combine(
+            losses,
+            {name: out.has_targets for name, out in outputs.items()},
+            self.shared_parameters,
+            dit.aligned_hidden,
+        )
+        info: dict[str, float] = {}
+        for out in outputs.values():
+            info.update(out.info)
+            if out.probe_loss is not None:  # the readout head: no parameter in common with the others
+                loss = loss + out.probe_loss
+        info.update({f"loss_{name}": value.item() for name, value in losses.items()})
+        info.update({f"weight_{name}": value for name, value in weights.items()})
+        return loss, info
+
+    @torch.no_grad()
+    def probe(self, batch: dict) -> WorldModelProbe:
+        """The world model's predictions for a batch with future frames, next to their alignment targets.
+
+        Predictions come from the inference path (current frame only, as `sample_actions`); targets are
+        computed as in training, with the running centres read but not updated (call it in eval mode).
+        """
+        cfg = self.config
+        observation = read_observation(batch, cfg, need_future=True)
+        _, activations = self.sample_actions(observation)
+        probe = WorldModelProbe(activations, observation.future.valid)
+        language = self._language(observation)
+        if self.target_encoder is not None:
+            views = [
+                TargetView(*self.target_encoder(f.images, *language, return_camera_tokens=True))
+                for f in (observation.current, observation.future)
+            ]
+        if self.global_alignment is not None:
+            valid = observation.future.valid
+            probe.global_predicted = self.global_alignment.predict(activations)
+            probe.global_target_raw, probe.global_target = self.global_alignment.targets(views[1], valid)
+            probe.global_target_current = self.global_alignment.targets(views[0], valid)[1]
+        if self.object_alignment is not None:
+            objects = read_objects(batch, self.object_alignment.box_cameras)
+            pixels = cfg.object_target_source == "pixels"
+            targets = self.object_alignment.targets(
+                objects, observation.future.valid, views if pixels else None
+            )
+            probe.object_target, probe.object_valid = targets
+            probe.object_predicted = self.object_alignment.predict(activations)
+            unpadded = torch.stack([torch.ones_like(probe.future_valid), probe.future_valid], dim=1)[
+                ..., None
+            ]
+            probe.object_present = objects.present & unpadded  # (B, 2, K)
+            probe.object_pose = objects.pose
+            probe.readout_now, probe.readout_future = self.object_alignment.decode(activations)
+        return probe

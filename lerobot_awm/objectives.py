@@ -1,0 +1,287 @@
+"""The three training objectives of AWM-VLA, each a small module with the same face.
+
+Every objective reads one `TrainingPass` (what the shared network computed for a batch) and returns an
+`ObjectiveOutput`: its loss, whether the batch held any valid target for it (a loss without one is left out of
+the weighting, see loss_weighting.py), and the Python floats it logs. The alignment objectives also expose
+`targets` and `predict` separately, so that tools can score a trained policy exactly as training does
+(`AWMVLAModel.probe`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from lerobot.policies.common.flow_matching import sample_noise, sample_time_beta
+from torch import Tensor, nn
+
+from .alignment import FutureProjector, TargetCentering, masked_cosine_alignment, pool_targets, target_spread
+from .configuration_awm_vla import AWMVLAConfig
+from .dit import DiTOutput
+from .inputs import ActionTargets, Frames, ObjectAnnotations, Observation, read_objects
+from .object_alignment import (
+    FixedObjectEmbedding,
+    ObjectDecoder,
+    ObjectReadout,
+    ReadoutTargets,
+    masked_object_cosine,
+    pool_tokens_in_boxes,
+    readout_loss,
+)
+
+
+class TargetView(NamedTuple):
+    """The EMA target encoder's view of one frame (computed without gradient)."""
+
+    embedding: Tensor  # (B, Q, D) vision-language tokens
+    camera_tokens: Tensor  # (B, Nv, D)
+
+
+class NoisedActions(NamedTuple):
+    noisy: Tensor  # (B, chunk, A) the DiT's action input
+    time: Tensor  # (B,) flow-matching time, 1 = pure noise
+    velocity: Tensor | None  # (B, chunk, A) the velocity to predict; None for action-free batches
+    valid: Tensor | None  # (B, chunk) bool
+
+
+@dataclass
+class TrainingPass:
+    """One forward pass of the shared network over a training batch, which every objective reads."""
+
+    batch: dict
+    observation: Observation
+    noised: NoisedActions
+    dit: DiTOutput
+    encode_target: Callable[[Frames], TargetView]  # the EMA target encoder on any frames
+    future_view: TargetView | None  # its view of the future frame, when a target encoder exists
+
+
+@dataclass
+class ObjectiveOutput:
+    loss: Tensor  # scalar, to be weighted by the loss weighting
+    has_targets: bool  # False: nothing in this batch to learn from (every target padded or absent)
+    info: dict[str, float] = field(default_factory=dict)
+    probe_loss: Tensor | None = None  # a head trained beside the policy, outside the weighting (the readout)
+
+
+class FlowMatchingObjective(nn.Module):
+    """L_fm: the velocity of the straight path from the demonstrated chunk (time 0) to noise (time 1)."""
+
+    name = "fm"
+
+    def __init__(self, config: AWMVLAConfig):
+        super().__init__()
+        self.config = config
+
+    def noise(
+        self, targets: ActionTargets | None, shape: tuple[int, ...], device: torch.device
+    ) -> NoisedActions:
+        """A noised chunk for the DiT; an action-free batch (video only) runs on pure noise at time 1."""
+        if targets is None:
+            return NoisedActions(sample_noise(shape, device), torch.ones(shape[0], device=device), None, None)
+        cfg = self.config
+        noise = sample_noise(targets.actions.shape, targets.actions.device)
+        time = sample_time_beta(
+            shape[0],
+            targets.actions.device,
+            alpha=cfg.time_sampling_alpha,
+            beta=cfg.time_sampling_beta,
+            scale=cfg.time_sampling_scale,
+            offset=cfg.time_sampling_offset,
+        )  # (B,)
+        t = time[:, None, None]
+        return NoisedActions(
+            t * noise + (1.0 - t) * targets.actions, time, noise - targets.actions, targets.valid
+        )
+
+    def forward(self, step: TrainingPass) -> ObjectiveOutput:
+        squared_error = F.mse_loss(step.dit.velocity, step.noised.velocity, reduction="none")  # (B, chunk, A)
+        weight = step.noised.valid.unsqueeze(-1).to(squared_error.dtype).expand_as(squared_error)
+        loss = (squared_error * weight).sum() / weight.sum().clamp(min=1.0)
+        return ObjectiveOutput(loss, bool(step.noised.valid.any()))
+
+
+class GlobalAlignmentObjective(nn.Module):
+    """L_align (FLARE): projected future-token activations vs the centred EMA embedding of the future."""
+
+    name = "align"
+
+    def __init__(self, config: AWMVLAConfig):
+        super().__init__()
+        self.num_future_tokens = config.num_future_tokens
+        self.projector = FutureProjector(config.hidden_dim, config.hidden_dim)
+        self.centering = TargetCentering((config.num_future_tokens, config.hidden_dim))
+
+    def predict(self, future_activations: Tensor) -> Tensor:  # (B, M, D) -> (B, M, D)
+        return self.projector(future_activations)
+
+    def targets(self, view: TargetView, valid: Tensor) -> tuple[Tensor, Tensor]:
+        """The raw target, pooled to one per future token (B, M, D), and the same centred (running mean
+        updated in training mode only)."""
+        raw = pool_targets(view.embedding, self.num_future_tokens)  # (B, M, D)
+        return raw, self.centering(raw, valid)
+
+    def forward(self, step: TrainingPass) -> ObjectiveOutput:
+        valid = step.observation.future.valid  # (B,)
+        raw, centred = self.targets(step.future_view, valid)
+        loss, mean_cosine = masked_cosine_alignment(self.predict(step.dit.future_activations), centred, valid)
+        info = {"align_cosine": mean_cosine.item(), "align_valid_fraction": valid.float().mean().item()}
+        has_targets = bool(valid.any())
+        if has_targets:  # logged only when defined, so LeRobot's running averages stay finite
+            info["align_target_spread"] = target_spread(raw, valid[:, None].expand(raw.shape[:2]))
+        return ObjectiveOutput(loss, has_targets, info)
+
+
+class ObjectTargets(NamedTuple):
+    embeddings: Tensor  # (B, 2, K, D) object embeddings of the current and the future frame
+    valid: Tensor  # (B, 2, K) bool: present, unpadded and (pixels source) seen by a camera
+
+
+class ObjectAlignmentObjective(nn.Module):
+    """L_obj: Psi's per-object embeddings of both frames vs object embeddings of those frames (see
+    object_alignment.py for the two sources), plus the readout head that turns them into rationales."""
+
+    name = "obj"
+
+    def __init__(
+        self,
+        config: AWMVLAConfig,
+        camera_keys: list[str],
+        tokens_per_camera: int,
+        grid_shape: tuple[int, int] | None,
+    ):
+        super().__init__()
+        self.source = config.object_target_source
+        self.box_cameras = config.box_camera_keys()
+        # Layout of the target encoder's camera tokens, for pooling them inside boxes (pixels source).
+        self.camera_keys, self.tokens_per_camera, self.grid_shape = (
+            list(camera_keys),
+            tokens_per_camera,
+            grid_shape,
+        )
+        self.embedding = FixedObjectEmbedding(config.hidden_dim)
+        if self.source == "pixels":
+            self.centering = TargetCentering((config.num_objects, config.hidden_dim))
+        self.decoder = ObjectDecoder(
+            num_future_tokens=config.num_future_tokens,
+            num_objects=config.num_objects,
+            dim=config.hidden_dim,
+            out_dim=config.hidden_dim,
+        )
+        self.readout = ObjectReadout(config.hidden_dim, len(self.box_cameras))
+
+    def predict(self, future_activations: Tensor) -> Tensor:  # (B, M, D) -> (B, 2, K, D)
+        return torch.stack(self.decoder(future_activations), dim=1)
+
+    @torch.no_grad()
+    def decode(self, future_activations: Tensor) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        """Psi, then the readout: (B, M, D) -> readouts of the current and of the future frame's K objects."""
+        now, future = self.decoder(future_activations)  # (B, K, D) each
+        readouts = self.readout(torch.cat([now, future], dim=1))  # one pass over the 2K slots
+        k = now.shape[1]
+        return (
+            {name: value[:, :k].cpu() for name, value in readouts.items()},
+            {name: value[:, k:].cpu() for name, value in readouts.items()},
+        )
+
+    def targets(
+        self, objects: ObjectAnnotations, future_valid: Tensor, views: tuple[TargetView, TargetView] | None
+    ) -> ObjectTargets:
+        """Object embeddings of both frames; `views`: the target encoder's (current, future), pixels only."""
+        valid = objects.present.clone()
+        valid[:, 1] &= future_valid[:, None]
+        if self.source == "state":
+            return ObjectTargets(self.embedding(objects.pose, objects.class_id), valid)  # (B, 2, K, D)
+        pooled_frames = []
+        for frame, view in enumerate(views):
+            pooled, seen = self._pool_objects(
+                view.camera_tokens, [b[:, frame] for b in objects.boxes]
+            )  # (B, K, D)
+            pooled_frames.append(pooled)
+            valid[:, frame] &= seen
+        pooled = self.centering(
+            torch.stack(pooled_frames, dim=1).flatten(0, 1), valid.flatten(0, 1)
+        )  # (2B, K, D)
+        unit = F.normalize(pooled.unflatten(0, (-1, 2)), dim=-1)  # (B, 2, K, D)
+        return ObjectTargets(self.embedding.with_identity(unit, objects.class_id), valid)
+
+    def forward(self, step: TrainingPass) -> ObjectiveOutput:
+        objects = read_objects(step.batch, self.box_cameras)
+        future_valid = step.observation.future.valid
+        views = (
+            (step.encode_target(step.observation.current), step.future_view)
+            if self.source == "pixels"
+            else None
+        )
+        targets = self.targets(objects, future_valid, views)
+        predicted = self.predict(step.dit.future_activations)  # (B, 2, K, D)
+        valid = targets.valid.flatten(1, 2)  # (B, 2K)
+        loss, mean_cosine = masked_object_cosine(
+            predicted.flatten(1, 2), targets.embeddings.flatten(1, 2), valid
+        )
+        # The readout learns to read both the targets and Psi's (detached) predictions of them, so that it is
+        # calibrated on what it reads at inference; no gradient reaches Psi or the policy through it.
+        supervision = self._readout_targets(objects, targets.valid, future_valid)
+        loss_readout = (
+            sum(
+                readout_loss(self.readout, embeddings.flatten(1, 2), supervision)
+                for embeddings in (targets.embeddings, predicted)
+            )
+            / 2
+        )
+        info = {
+            "obj_cosine": mean_cosine.item(),
+            "loss_readout": loss_readout.item(),
+            "obj_valid_fraction": valid.float().mean().item(),
+        }
+        has_targets = bool(valid.any())
+        if has_targets:
+            info["obj_target_spread"] = target_spread(
+                targets.embeddings.flatten(0, 1), targets.valid.flatten(0, 1)
+            )
+        return ObjectiveOutput(loss, has_targets, info, probe_loss=loss_readout)
+
+    def _readout_targets(
+        self, objects: ObjectAnnotations, valid: Tensor, future_valid: Tensor
+    ) -> ReadoutTargets:
+        pose = objects.pose
+        if objects.boxes:
+            stacked = torch.stack(objects.boxes, dim=3)  # (B, 2, K, C, 4)
+            centers = torch.stack(
+                [(stacked[..., 0] + stacked[..., 2]) / 2, (stacked[..., 1] + stacked[..., 3]) / 2], dim=-1
+            )  # (B, 2, K, C, 2)
+            visible = (stacked[..., 2] > stacked[..., 0]) & (
+                stacked[..., 3] > stacked[..., 1]
+            )  # (B, 2, K, C)
+        else:
+            centers = pose.new_zeros((*pose.shape[:3], 0, 2))
+            visible = torch.zeros(centers.shape[:-1], dtype=torch.bool, device=pose.device)
+        unpadded = torch.stack([torch.ones_like(future_valid), future_valid], dim=1)[..., None]  # (B, 2, 1)
+        return ReadoutTargets(
+            pose=pose.flatten(1, 2),
+            class_id=objects.class_id.flatten(1, 2),
+            box_centers=centers.flatten(1, 2),
+            box_visible=visible.flatten(1, 2),
+            valid=valid.flatten(1, 2),
+            present=objects.present.flatten(1, 2),
+            unpadded=unpadded.expand_as(objects.present).flatten(1, 2),
+        )
+
+    def _pool_objects(self, camera_tokens: Tensor, boxes: list[Tensor]) -> tuple[Tensor, Tensor]:
+        """Average each object's tokens over the cameras whose box covers it. Returns (B, K, D), (B, K)."""
+        per_camera = camera_tokens.view(
+            camera_tokens.shape[0], len(self.camera_keys), self.tokens_per_camera, -1
+        )
+        total, seen_count = 0.0, 0.0
+        for key, box in zip(self.box_cameras, boxes, strict=True):
+            pooled, seen = pool_tokens_in_boxes(
+                per_camera[:, self.camera_keys.index(key)], self.grid_shape, box
+            )
+            total = total + pooled * seen.unsqueeze(-1)
+            seen_count = seen_count + seen.float()
+        return total / torch.as_tensor(seen_count).clamp(min=1.0).unsqueeze(-1), torch.as_tensor(
+            seen_count
+        ) > 0
