@@ -1,5 +1,5 @@
-# Shared by examples/demo.sh and benchmarks/compare_policies.sh (sourced, not run): the small built-in default
-# and the lerobot-train / lerobot-eval calls, so that every policy is trained and evaluated the same way.
+# Sourced by examples/demo.sh: the small built-in default and its lerobot-train / lerobot-eval calls
+# (lerobot_awm.experiments runs the same CLIs for side-by-side comparisons).
 # Knobs (environment variables): TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, SIZE, OUT.
 export HF_HUB_OFFLINE=1 MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=disabled
 TASK="${TASK:-button-press-topdown}"

@@ -6,13 +6,16 @@ import json
 from pathlib import Path
 
 
-def write_json_atomically(path: Path, data) -> str:
-    """Write `data` as indented JSON to a sibling temporary file, then rename it over `path`; returns the
-    text."""
+def write_text_atomically(path: Path, text: str) -> str:
+    """Write `text` to a sibling temporary file, then rename it over `path`; returns the text."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(data, indent=1)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(path)
     return text
+
+
+def write_json_atomically(path: Path, data) -> str:
+    """`data` as indented JSON, written with `write_text_atomically`; returns the text."""
+    return write_text_atomically(path, json.dumps(data, indent=1))

@@ -101,9 +101,7 @@ class AWMVLAModel(nn.Module):
             copy.deepcopy(self.vl_encoder).requires_grad_(False) if config.uses_target_encoder else None
         )
         self.object_alignment = (
-            ObjectAlignmentObjective(
-                config, cameras.camera_keys, cameras.tokens_per_camera, cameras.grid_shape
-            )
+            ObjectAlignmentObjective(config, cameras.token_layout)
             if config.object_alignment
             else None
         )

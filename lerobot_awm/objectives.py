@@ -31,6 +31,7 @@ from .object_alignment import (
     pool_tokens_in_boxes,
     readout_loss,
 )
+from .vision import TokenLayout
 
 
 class TargetView(NamedTuple):
@@ -146,22 +147,11 @@ class ObjectAlignmentObjective(nn.Module):
 
     name = "obj"
 
-    def __init__(
-        self,
-        config: AWMVLAConfig,
-        camera_keys: list[str],
-        tokens_per_camera: int,
-        grid_shape: tuple[int, int] | None,
-    ):
+    def __init__(self, config: AWMVLAConfig, tokens: TokenLayout):
         super().__init__()
         self.source = config.object_target_source
         self.box_cameras = config.box_camera_keys()
-        # Layout of the target encoder's camera tokens, for pooling them inside boxes (pixels source).
-        self.camera_keys, self.tokens_per_camera, self.grid_shape = (
-            list(camera_keys),
-            tokens_per_camera,
-            grid_shape,
-        )
+        self.tokens = tokens  # how the target encoder lays out camera tokens, for pooling inside boxes
         self.embedding = FixedObjectEmbedding(config.hidden_dim)
         if self.source == "pixels":
             self.centering = TargetCentering((config.num_objects, config.hidden_dim))
@@ -272,16 +262,16 @@ class ObjectAlignmentObjective(nn.Module):
 
     def _pool_objects(self, camera_tokens: Tensor, boxes: list[Tensor]) -> tuple[Tensor, Tensor]:
         """Average each object's tokens over the cameras whose box covers it. Returns (B, K, D), (B, K)."""
+        layout = self.tokens
         per_camera = camera_tokens.view(
-            camera_tokens.shape[0], len(self.camera_keys), self.tokens_per_camera, -1
+            camera_tokens.shape[0], len(layout.camera_keys), layout.per_camera, -1
         )
         total, seen_count = 0.0, 0.0
         for key, box in zip(self.box_cameras, boxes, strict=True):
             pooled, seen = pool_tokens_in_boxes(
-                per_camera[:, self.camera_keys.index(key)], self.grid_shape, box
+                per_camera[:, layout.camera_keys.index(key)], layout.grid, box
             )
             total = total + pooled * seen.unsqueeze(-1)
             seen_count = seen_count + seen.float()
-        return total / torch.as_tensor(seen_count).clamp(min=1.0).unsqueeze(-1), torch.as_tensor(
-            seen_count
-        ) > 0
+        seen_count = torch.as_tensor(seen_count)  # (B, K)
+        return total / seen_count.clamp(min=1.0).unsqueeze(-1), seen_count > 0

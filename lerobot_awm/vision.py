@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
+
+
+class TokenLayout(NamedTuple):
+    """How `MultiCameraEncoder` lays out its output: cameras in order, each a row-major token grid."""
+
+    camera_keys: list[str]
+    per_camera: int  # tokens per camera
+    grid: tuple[int, int] | None  # (h, w) of one camera's tokens (CNN backbone only)
 
 
 class ConvTokenizer(nn.Module):
@@ -95,6 +105,10 @@ class MultiCameraEncoder(nn.Module):
         self.tokens_per_camera = num_tokens
         # Token grid (h, w) of one camera, for pooling tokens inside object boxes (CNN backbone only).
         self.grid_shape = self.tokenizer.grid_shape(self.image_shape) if backbone == "cnn" else None
+
+    @property
+    def token_layout(self) -> TokenLayout:
+        return TokenLayout(self.camera_keys, self.tokens_per_camera, self.grid_shape)
 
     def forward(self, images: dict[str, Tensor]) -> Tensor:
         """images: camera key -> (B, 3, H, W) in [0, 1]. Returns (B, n_cameras * tokens_per_camera, D)."""

@@ -111,11 +111,19 @@ def test_env_bad_arguments_name_the_field(kwargs, field):
         ({"cameras": "wrist"}, "cameras"),
         ({"instruction_split": "held_out"}, "instruction_split"),
         ({"fps": 30}, "fps"),
+        ({"seed_split": "train"}, "seed_split"),  # lerobot-eval never evaluates on recorded scenes
     ],
 )
 def test_config_bad_arguments_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         AwmMetaWorldEnv(**kwargs)
+
+
+def test_validation_scenes_are_a_third_disjoint_range():
+    assert AwmMetaWorldEnv().gym_kwargs["seed_split"] == "eval"  # lerobot-eval's test scenes by default
+    assert AwmMetaWorldEnv(seed_split="validation").gym_kwargs["seed_split"] == "validation"
+    last = SEEDS_PER_SPLIT - 1
+    assert sim_seed(last, "train") < sim_seed(0, "eval") <= sim_seed(last, "eval") < sim_seed(0, "validation")
 
 
 def test_bad_seed_and_action():

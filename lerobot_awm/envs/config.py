@@ -17,6 +17,7 @@ from lerobot.utils.constants import ACTION
 
 from lerobot_awm.envs.suites import (
     DEFAULT_RENDER_SIZE,
+    EVALUATION_SEED_SPLITS,
     Suite,
     check_episode_length,
     check_instruction_split,
@@ -28,7 +29,8 @@ from lerobot_awm.envs.suites import (
 # registered: draccus offers only the subclasses as `--env.type` choices.
 @dataclass(kw_only=True)
 class AwmSuiteConfig(EnvConfig):
-    """Evaluation always draws scenes from the eval seed range, disjoint from the recorder's."""
+    """Evaluation draws scenes from the test (`eval`) or `validation` seed range, both disjoint from the
+    recorder's."""
 
     suite: ClassVar[Suite]
 
@@ -37,6 +39,7 @@ class AwmSuiteConfig(EnvConfig):
     cameras: str  # comma-separated camera names
     instruction_split: str = "train"  # "heldout": phrasings never recorded into training data
     novel_appearance: bool = False  # flat colours never used in training
+    seed_split: str = "eval"  # scenes: "eval" (test, for reported results) or "validation" (for tuning)
 
     def __post_init__(self) -> None:
         suite = self.suite
@@ -46,6 +49,8 @@ class AwmSuiteConfig(EnvConfig):
         check_episode_length(self.episode_length)
         check_render_size(self.render_size)
         check_instruction_split(self.instruction_split)
+        if self.seed_split not in EVALUATION_SEED_SPLITS:
+            raise ValueError(f"seed_split: expected one of {EVALUATION_SEED_SPLITS}, got {self.seed_split!r}")
         self.features.setdefault(ACTION, PolicyFeature(type=FeatureType.ACTION, shape=(suite.action_dim,)))
         self.features_map.setdefault(ACTION, ACTION)
         layout = suite.observation_layout(suite.parse_cameras(self.cameras), self.render_size)
@@ -57,7 +62,7 @@ class AwmSuiteConfig(EnvConfig):
     @property
     def gym_kwargs(self) -> dict:
         return {
-            "seed_split": "eval",
+            "seed_split": self.seed_split,
             "instruction_split": self.instruction_split,
             "render_size": self.render_size,
             "cameras": self.cameras,

@@ -10,7 +10,8 @@ The recorder (and the benchmarks) drive a suite through `SUITE.resolve_tasks(spe
 observation convention, which `lerobot.envs.utils.preprocess_observation` maps to policy keys (see
 `env.SuiteEnv`), give `env.task_description` (the phrasing drawn for the episode), `info["is_success"]` on
 every step, and are deterministic in `reset(seed=s)`. A user seed `s` of split `x` draws the scene with seed
-`SEED_OFFSETS[x] + s`, so the recorder (train) and lerobot-eval (eval) never see the same scene.
+`SEED_OFFSETS[x] + s`: the recorder (train), the scenes settings are chosen on (validation) and the
+scenes results are reported on (eval, lerobot-eval's default) never share a scene.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ from lerobot_awm.objects import (
 
 INSTRUCTION_SPLITS = ("train", "heldout")
 SEEDS_PER_SPLIT = 1_000_000
-SEED_OFFSETS = {"train": 0, "eval": SEEDS_PER_SPLIT}
+SEED_OFFSETS = {"train": 0, "eval": SEEDS_PER_SPLIT, "validation": 2 * SEEDS_PER_SPLIT}
+EVALUATION_SEED_SPLITS = ("eval", "validation")  # test scenes (reported) and validation scenes (tuning)
 MAX_EPISODE_LENGTH = 5000
 RENDER_SIZE_RANGE = (32, 512)
 DEFAULT_RENDER_SIZE = 128

@@ -1,0 +1,63 @@
+"""`run` an experiment (resumable; results, table and chart rewritten after every cell) or `report` one."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from lerobot_awm.files import write_text_atomically
+
+from .report import chart, markdown
+from .runner import ExperimentRunner
+from .spec import load_experiment
+
+
+def write_report(results: dict, results_path: Path) -> None:
+    write_text_atomically(results_path.with_suffix(".md"), markdown(results))
+    if results["cells"]:
+        chart(results, results_path.with_suffix(".png"))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m lerobot_awm.experiments", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="run every missing cell of an experiment")
+    run.add_argument(
+        "experiment", type=Path, help="experiment file (JSON), e.g. benchmarks/experiments/x.json"
+    )
+    run.add_argument(
+        "--results-dir",
+        type=Path,
+        default=Path("benchmarks/results"),
+        help="where <name>.json, .md and .png go (commit them)",
+    )
+    run.add_argument(
+        "--work-dir",
+        type=Path,
+        default=Path("outputs/experiments"),
+        help="datasets, checkpoints and logs (never committed)",
+    )
+    report = commands.add_parser("report", help="rewrite the table and chart of a results file")
+    report.add_argument("results", type=Path)
+    args = parser.parse_args(argv)
+
+    if args.command == "run":
+        experiment = load_experiment(args.experiment)
+        results_path = args.results_dir / f"{experiment.name}.json"
+        runner = ExperimentRunner(
+            experiment,
+            results_path,
+            args.work_dir / experiment.name,
+            on_save=lambda results: write_report(results, results_path),
+        )
+        runner.run()
+        write_report(runner.results, results_path)
+        print(results_path.with_suffix(".md").read_text())
+    else:
+        write_report(json.loads(args.results.read_text()), args.results)
+        print(args.results.with_suffix(".md").read_text())
+
+
+if __name__ == "__main__":
+    main()

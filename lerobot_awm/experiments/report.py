@@ -1,0 +1,155 @@
+"""Tables and charts from a results file: success per row with 95% intervals, paired differences, cost.
+
+Only complete groups are tabulated: a (row, dataset, budget) appears once every seed has been evaluated, so a
+partial run never shows a mean over fewer seeds than the experiment asks for (the table says what is missing).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .stats import METHOD, paired_difference, summarize
+
+
+def success_matrices(results: dict) -> dict[tuple[str, str, int], dict[str, np.ndarray]]:
+    """{(row, dataset, budget): {task: (seeds, scenes) 0/1 matrix, "all": tasks side by side}} for the groups
+    in which every seed of the experiment has been evaluated."""
+    experiment = results["experiment"]
+    seeds = experiment["seeds"]
+    groups: dict[tuple[str, str, int], dict[int, dict]] = {}
+    for cell in results["cells"].values():
+        groups.setdefault((cell["row"], cell["dataset"], cell["budget"]), {})[cell["seed"]] = cell
+    out = {}
+    for key, by_seed in groups.items():
+        if sorted(by_seed) != sorted(seeds):
+            continue
+        tasks = sorted(by_seed[seeds[0]]["successes"])
+        per_task = {
+            task: np.array([by_seed[s]["successes"][task] for s in seeds], dtype=float) for task in tasks
+        }
+        per_task["all"] = np.concatenate([per_task[t] for t in tasks], axis=1)
+        out[key] = per_task
+    return out
+
+
+def _percent(value: float) -> str:
+    return f"{100 * value:.1f}"
+
+
+def _interval(summary: dict) -> str:
+    low, high = summary["ci95"]
+    return f"[{_percent(low)}, {_percent(high)}]"
+
+
+def summary(results: dict) -> dict:
+    """Per complete (row, dataset, budget): success summaries per task and overall, paired differences against
+    the first row, and the mean training cost per step."""
+    experiment = results["experiment"]
+    reference = experiment["rows"][0]["name"]
+    matrices = success_matrices(results)
+    cost: dict[tuple[str, str], list[float]] = {}
+    for cell in results["cells"].values():
+        cost.setdefault((cell["row"], cell["dataset"]), []).append(cell["train_s_per_step"])
+    out = {}
+    for (row, dataset, budget), per_task in sorted(matrices.items()):
+        entry = {task: summarize(matrix) for task, matrix in per_task.items()}
+        base = matrices.get((reference, dataset, budget))
+        if row != reference and base is not None:
+            entry["difference_vs_" + reference] = paired_difference(per_task["all"], base["all"])
+        entry["train_s_per_step"] = float(np.mean(cost[(row, dataset)]))
+        out[f"{row}|{dataset}|{budget}"] = entry
+    return out
+
+
+def markdown(results: dict) -> str:
+    experiment = results["experiment"]
+    reference = experiment["rows"][0]["name"]
+    scenes = results["scene_seeds"]
+    seeds = experiment["seeds"]
+    lines = [
+        f"# {experiment['name']}",
+        "",
+        f"Success (%) on {experiment['eval_episodes']} **{experiment['scenes']}** scenes per task "
+        f"(lerobot-eval seeds {scenes['seeds'][0]}-{scenes['seeds'][1]}, seed_split={scenes['seed_split']}, "
+        f"{experiment['instruction_split']} phrasings) for each of {len(seeds)} training seeds {seeds}; "
+        f"batch {experiment['batch_size']}; one training run per seed to {max(experiment['budgets'])} steps, "
+        f"evaluated at {experiment['budgets']} steps. Mean over seeds and scenes, seed standard deviation, "
+        f"and 95% interval: {METHOD}. Δ: paired difference with `{reference}` on the same seeds and scenes.",
+    ]
+    if experiment.get("notes"):
+        lines += ["", experiment["notes"]]
+    table = summary(results)
+    for dataset in experiment["datasets"]:
+        key = f"{dataset['suite_spec']}|{dataset['episodes_per_task']}|{dataset['render_size']}px"
+        for budget in experiment["budgets"]:
+            lines += [
+                "",
+                f"## {dataset['suite_spec']}, {dataset['episodes_per_task']} episodes per task, "
+                f"{dataset['render_size']} px, {budget} steps",
+                "",
+                f"| row | success | seed std | 95% interval | per seed | Δ vs {reference} [95%] | s/step |",
+                "|---|---|---|---|---|---|---|",
+            ]
+            for row in experiment["rows"]:
+                entry = table.get(f"{row['name']}|{key}|{budget}")
+                if entry is None:
+                    done = sum(
+                        1
+                        for c in results["cells"].values()
+                        if (c["row"], c["dataset"], c["budget"]) == (row["name"], key, budget)
+                    )
+                    lines.append(f"| {row['name']} | not run ({done}/{len(seeds)} seeds) | | | | | |")
+                    continue
+                overall = entry["all"]
+                delta = entry.get("difference_vs_" + reference)
+                delta_text = f"{_percent(delta['mean'])} {_interval(delta)}" if delta else "—"
+                per_seed = ", ".join(_percent(v) for v in overall["per_seed"])
+                lines.append(
+                    f"| {row['name']} | {_percent(overall['mean'])} | {_percent(overall['std_over_seeds'])} "
+                    f"| {_interval(overall)} | {per_seed} | {delta_text} | {entry['train_s_per_step']:.2f} |"
+                )
+    return "\n".join(lines) + "\n"
+
+
+def chart(results: dict, path: Path) -> Path:
+    """Success against training steps per row and dataset, with 95% intervals; written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    experiment = results["experiment"]
+    table = summary(results)
+    datasets = experiment["datasets"]
+    figure, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 3.6), squeeze=False)
+    for axis, dataset in zip(axes[0], datasets, strict=True):
+        key = f"{dataset['suite_spec']}|{dataset['episodes_per_task']}|{dataset['render_size']}px"
+        for row in experiment["rows"]:
+            points = [
+                (b, table[f"{row['name']}|{key}|{b}"]["all"])
+                for b in experiment["budgets"]
+                if f"{row['name']}|{key}|{b}" in table
+            ]
+            if not points:
+                continue
+            steps = [b for b, _ in points]
+            means = np.array([100 * s["mean"] for _, s in points])
+            lows = means - np.array([100 * s["ci95"][0] for _, s in points])
+            highs = np.array([100 * s["ci95"][1] for _, s in points]) - means
+            axis.errorbar(steps, means, yerr=[lows, highs], marker="o", capsize=4, label=row["name"])
+        axis.set_title(f"{dataset['suite_spec']} ({experiment['scenes']} scenes)", fontsize=9)
+        axis.set_xlabel("training steps")
+        axis.set_ylabel("success (%)")
+        axis.set_ylim(0, 100)
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    figure.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial.png")
+    figure.savefig(partial, dpi=110)
+    plt.close(figure)
+    partial.replace(path)
+    return path

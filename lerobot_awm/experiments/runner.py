@@ -1,0 +1,306 @@
+"""Runs an experiment cell by cell through LeRobot's own CLIs, resumably.
+
+A cell is (row, dataset, training seed, step budget). For each (row, dataset, seed) one `lerobot-train` run
+goes to the largest budget and saves a checkpoint at every budget; `lerobot-eval` then scores each checkpoint
+on the experiment's scenes. After every evaluated cell the results file is rewritten whole (temporary file,
+then rename), so an interrupted run loses at most the cell in progress. A cell already in the results file is
+never rerun; a training run that did not finish is deleted and started again.
+
+Datasets are recorded once by the suites' scripted experts (`python -m lerobot_awm.envs.recording`) into the
+work directory; checkpoints stay there too (never in the results file).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from lerobot_awm.files import write_json_atomically
+
+from .spec import FIRST_SCENE_SEED, Dataset, Experiment, Row
+
+ENV_TYPES = {"metaworld": "awm_metaworld", "aloha": "awm_aloha"}
+RESULTS_VERSION = 1
+
+
+def cell_key(row: Row, dataset: Dataset, seed: int, budget: int) -> str:
+    return f"{row.name}|{dataset.key}|seed{seed}|{budget}"
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
+
+
+def machine() -> dict:
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+
+
+def _commit() -> str:
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head.stdout.strip() + ("+uncommitted" if dirty else "")
+
+
+def run_command(command: list[str], log_file: Path) -> float:
+    """Runs one CLI call with its output in `log_file`; returns its wall-clock seconds (a failure names the
+    log)."""
+    log_file.parent.mkdir(parents=True, exist_ok=True)
+    # Datasets and weights are local: no hub look-ups, no wandb, unless the caller's environment asks.
+    env = {"HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", **os.environ}
+    start = time.monotonic()
+    with log_file.open("w") as log:
+        status = subprocess.run(
+            command, stdout=log, stderr=subprocess.STDOUT, env=env, check=False
+        ).returncode
+    if status != 0:
+        raise RuntimeError(f"{' '.join(command[:2])} failed (exit {status}); see {log_file}")
+    return time.monotonic() - start
+
+
+class ExperimentRunner:
+    """`run()` completes every missing cell of `experiment` and keeps `results_path` up to date.
+
+    `execute` runs one CLI call (tests replace it); `bin_dir` holds the lerobot CLIs and this Python;
+    `on_save` is called with the results after every save (the CLI rewrites the table and chart there).
+    """
+
+    def __init__(
+        self,
+        experiment: Experiment,
+        results_path: Path,
+        work_dir: Path,
+        execute: Callable[[list[str], Path], float] = run_command,
+        bin_dir: Path | None = None,
+        log: Callable[[str], None] = print,
+        on_save: Callable[[dict], None] | None = None,
+    ):
+        self.experiment, self.results_path, self.work_dir = experiment, Path(results_path), Path(work_dir)
+        self.execute, self.log, self.on_save = execute, log, on_save
+        self.bin_dir = Path(bin_dir) if bin_dir is not None else Path(sys.executable).parent
+        self.results = self._load_results()
+
+    # --- results file ------------------------------------------------------------------------------------
+
+    def _load_results(self) -> dict:
+        spec = self.experiment.to_json()
+        if not self.results_path.is_file():
+            return {
+                "version": RESULTS_VERSION,
+                "experiment": spec,
+                "scene_seeds": self.scene_seeds(),
+                "cells": {},
+            }
+        results = json.loads(self.results_path.read_text())
+        recorded = results.get("experiment", {})
+        # Rows may be added to an experiment; anything that changes what a cell means may not.
+        fixed = [k for k in spec if k not in ("rows", "notes") and recorded.get(k) != spec[k]]
+        before = {row["name"]: row for row in recorded.get("rows", [])}
+        fixed += [f"rows[{row['name']}]" for row in spec["rows"] if before.get(row["name"], row) != row]
+        if results.get("version") != RESULTS_VERSION or fixed:
+            raise ValueError(
+                f"{self.results_path} was written for another definition of `{self.experiment.name}` "
+                f"(differs in {fixed or ['version']}): rename the experiment or move the old results away."
+            )
+        results["experiment"] = spec
+        return results
+
+    def scene_seeds(self) -> dict:
+        first = FIRST_SCENE_SEED
+        return {
+            "scenes": self.experiment.scenes,
+            "seed_split": self.experiment.seed_split,
+            "seeds": [first, first + self.experiment.eval_episodes - 1],
+            "note": "user seeds of lerobot-eval (--seed); the suite adds the split's offset",
+        }
+
+    def _save(self) -> None:
+        write_json_atomically(self.results_path, self.results)
+        if self.on_save is not None:
+            self.on_save(self.results)
+
+    # --- one experiment ------------------------------------------------------------------------------------
+
+    def pending(self) -> list[tuple[Row, Dataset, int, list[int]]]:
+        """(row, dataset, seed, budgets still missing), seed-major: an interrupted run has every row at the
+        first seeds."""
+        out = []
+        for seed in self.experiment.seeds:
+            for dataset in self.experiment.datasets:
+                for row in self.experiment.rows:
+                    missing = [
+                        b
+                        for b in self.experiment.budgets
+                        if cell_key(row, dataset, seed, b) not in self.results["cells"]
+                    ]
+                    if missing:
+                        out.append((row, dataset, seed, missing))
+        return out
+
+    def run(self) -> dict:
+        todo = self.pending()
+        self.log(
+            f"{self.experiment.name}: {sum(len(b) for *_, b in todo)} cells to run "
+            f"({len(self.results['cells'])} already in {self.results_path})"
+        )
+        for row, dataset, seed, budgets in todo:
+            data_root = self.dataset_root(dataset)
+            run_dir = self.work_dir / "runs" / row.name / _slug(dataset.key) / f"seed{seed}"
+            train = self.train(row, dataset, data_root, seed, run_dir / "train")
+            for budget in budgets:
+                checkpoint = run_dir / "train" / "checkpoints" / f"{budget:06d}" / "pretrained_model"
+                self.log(f"== eval {row.name} {dataset.suite_spec} seed {seed} at {budget} steps")
+                load_before = os.getloadavg()
+                eval_dir = run_dir / f"eval_{budget}"
+                shutil.rmtree(eval_dir, ignore_errors=True)
+                eval_s = self.execute(
+                    self.eval_command(dataset, checkpoint, eval_dir), run_dir / f"eval_{budget}.log"
+                )
+                successes = read_successes(eval_dir / "eval_info.json")
+                self.results["cells"][cell_key(row, dataset, seed, budget)] = {
+                    "row": row.name,
+                    "policy": row.policy,
+                    "flags": list(row.flags),
+                    "dataset": dataset.key,
+                    "seed": seed,
+                    "budget": budget,
+                    "successes": successes,
+                    "success_rate": _rate(successes),
+                    "train_s": train["train_s"],
+                    "train_s_per_step": train["train_s"] / max(self.experiment.budgets),
+                    "eval_s": eval_s,
+                    "load_avg_1min": [train["load_avg_1min"], load_before[0], os.getloadavg()[0]],
+                    "commit": _commit(),
+                    "machine": machine(),
+                }
+                self._save()
+        return self.results
+
+    # --- the CLI calls -------------------------------------------------------------------------------------
+
+    def dataset_root(self, dataset: Dataset) -> Path:
+        root = self.work_dir / "data" / _slug(dataset.key)
+        if not (root / "meta" / "info.json").is_file():
+            self.log(
+                f"== recording {dataset.episodes_per_task} expert episodes per task of {dataset.suite_spec}"
+            )
+            shutil.rmtree(
+                root, ignore_errors=True
+            )  # the recorder writes atomically; a stale tree is leftover
+            self.execute(
+                [
+                    str(self.bin_dir / "python"),
+                    "-m",
+                    "lerobot_awm.envs.recording",
+                    "--suite",
+                    dataset.suite_spec,
+                    "--episodes-per-task",
+                    str(dataset.episodes_per_task),
+                    "--root",
+                    str(root),
+                    "--repo-id",
+                    f"local/{_slug(dataset.key)}",
+                    "--render-size",
+                    str(dataset.render_size),
+                ],
+                root.with_suffix(".log"),
+            )
+        return root
+
+    def train(self, row: Row, dataset: Dataset, data_root: Path, seed: int, train_dir: Path) -> dict:
+        """One lerobot-train run to the largest budget, or the one already finished in `train_dir`."""
+        done_file = train_dir.parent / "train_done.json"
+        if done_file.is_file():
+            return json.loads(done_file.read_text())
+        shutil.rmtree(train_dir, ignore_errors=True)
+        done_file.unlink(missing_ok=True)
+        self.log(
+            f"== train {row.name} on {dataset.suite_spec}, seed {seed}, {max(self.experiment.budgets)} steps"
+        )
+        load = os.getloadavg()[0]
+        train_s = self.execute(
+            self.train_command(row, dataset, data_root, seed, train_dir), train_dir.parent / "train.log"
+        )
+        record = {"train_s": train_s, "load_avg_1min": load}
+        write_json_atomically(done_file, record)
+        return record
+
+    def train_command(
+        self, row: Row, dataset: Dataset, data_root: Path, seed: int, train_dir: Path
+    ) -> list[str]:
+        e = self.experiment
+        return [
+            str(self.bin_dir / "lerobot-train"),
+            f"--policy.type={row.policy}",
+            *row.flags,
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            f"--dataset.repo_id=local/{_slug(dataset.key)}",
+            f"--dataset.root={data_root}",
+            f"--output_dir={train_dir}",
+            f"--steps={max(e.budgets)}",
+            f"--batch_size={e.batch_size}",
+            f"--num_workers={e.num_workers}",
+            f"--save_freq={e.save_freq}",
+            "--log_freq=50",
+            "--wandb.enable=false",
+            f"--seed={seed}",
+        ]
+
+    def eval_command(self, dataset: Dataset, checkpoint: Path, eval_dir: Path) -> list[str]:
+        e = self.experiment
+        suite, _, tasks = dataset.suite_spec.partition(":")
+        if suite not in ENV_TYPES:
+            raise ValueError(
+                f"dataset suite_spec {dataset.suite_spec!r}: expected a suite of {sorted(ENV_TYPES)}"
+            )
+        command = [
+            str(self.bin_dir / "lerobot-eval"),
+            f"--policy.path={checkpoint}",
+            "--policy.device=cpu",
+            f"--env.type={ENV_TYPES[suite]}",
+            f"--env.instruction_split={e.instruction_split}",
+            f"--env.render_size={dataset.render_size}",
+            f"--env.seed_split={e.seed_split}",
+            f"--eval.n_episodes={e.eval_episodes}",
+            "--eval.batch_size=1",
+            "--eval.use_async_envs=false",
+            f"--seed={FIRST_SCENE_SEED}",
+            f"--output_dir={eval_dir}",
+        ]
+        return command + ([f"--env.task={tasks}"] if tasks else [])
+
+
+def read_successes(eval_info: Path) -> dict[str, list[int]]:
+    """Per task, the 0/1 outcome of each evaluation scene in seed order (lerobot-eval's eval_info.json)."""
+    info = json.loads(eval_info.read_text())
+    return {
+        entry["task_group"]: [int(bool(s)) for s in entry["metrics"]["successes"]]
+        for entry in info["per_task"]
+    }
+
+
+def _rate(successes: dict[str, list[int]]) -> float:
+    outcomes = [s for per_task in successes.values() for s in per_task]
+    return sum(outcomes) / max(len(outcomes), 1)

@@ -1,0 +1,208 @@
+"""What an experiment is: rows (policies with flags), datasets, training seeds, step budgets and scenes.
+
+An experiment is a JSON file (see `benchmarks/experiments/`); every row is trained on the same recorded data
+with the same steps, batch and seeds, and evaluated on the same scenes, so that rows can be compared pairwise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import asdict, dataclass, field
+from functools import reduce
+from pathlib import Path
+
+SCENE_SPLITS = {"test": "eval", "validation": "validation"}  # experiment word -> suites' seed_split
+FIRST_SCENE_SEED = (
+    1000  # lerobot-eval's default --seed: the test table uses the scenes every user evaluates on
+)
+
+
+@dataclass(frozen=True)
+class Row:
+    """One policy configuration: a LeRobot policy type and the `--policy.*` (or `--config_path`) flags."""
+
+    name: str
+    policy: str
+    flags: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A recorded dataset of expert episodes: one training run per (row, dataset, seed)."""
+
+    suite_spec: str  # e.g. "metaworld:button-press-topdown" or "metaworld:easy3"
+    episodes_per_task: int
+    render_size: int = 96
+
+    @property
+    def key(self) -> str:
+        return f"{self.suite_spec}|{self.episodes_per_task}|{self.render_size}px"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    rows: tuple[Row, ...]
+    datasets: tuple[Dataset, ...]
+    seeds: tuple[int, ...]
+    budgets: tuple[int, ...]  # training steps at which checkpoints are evaluated (one run to the largest)
+    batch_size: int = 32
+    eval_episodes: int = 50  # scenes per task, the same for every row and seed
+    scenes: str = "test"  # "test" (reported results) or "validation" (choosing settings)
+    instruction_split: str = "heldout"
+    num_workers: int = 2
+    notes: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def seed_split(self) -> str:
+        return SCENE_SPLITS[self.scenes]
+
+    @property
+    def save_freq(self) -> int:
+        return reduce(math.gcd, self.budgets)
+
+    def to_json(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))  # tuples as lists, as the results file holds them
+
+
+def _require(condition: bool, where: str, expected: str, got) -> None:
+    if not condition:
+        raise ValueError(f"experiment: `{where}` = {got!r}; expected {expected}.")
+
+
+NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read and check an experiment file; every error names the field and what was expected."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ValueError(f"experiment: cannot read {path}: {error}") from error
+    _require(isinstance(raw, dict), "<file>", "a JSON object", type(raw).__name__)
+    known = {
+        "name",
+        "rows",
+        "datasets",
+        "seeds",
+        "budgets",
+        "batch_size",
+        "eval_episodes",
+        "scenes",
+        "instruction_split",
+        "num_workers",
+        "notes",
+        "extra",
+    }
+    unknown = sorted(set(raw) - known)
+    _require(not unknown, "<keys>", f"only {sorted(known)}", unknown)
+    for key in ("name", "rows", "datasets", "seeds", "budgets"):
+        _require(key in raw, key, "to be present", None)
+    _require(
+        isinstance(raw["name"], str) and bool(NAME.match(raw["name"])),
+        "name",
+        "letters, digits, '_', '-' or '.'",
+        raw["name"],
+    )
+
+    rows = []
+    _require(isinstance(raw["rows"], list) and len(raw["rows"]) >= 1, "rows", "a non-empty list", raw["rows"])
+    for i, row in enumerate(raw["rows"]):
+        _require(
+            isinstance(row, dict)
+            and {"name", "policy"} <= set(row)
+            and set(row) <= {"name", "policy", "flags"},
+            f"rows[{i}]",
+            'an object with "name", "policy" and optional "flags"',
+            row,
+        )
+        _require(
+            bool(NAME.match(str(row["name"]))),
+            f"rows[{i}].name",
+            "letters, digits, '_', '-' or '.'",
+            row["name"],
+        )
+        flags = row.get("flags", [])
+        _require(
+            isinstance(flags, list) and all(isinstance(f, str) and f.startswith("--") for f in flags),
+            f"rows[{i}].flags",
+            'a list of "--name=value" strings',
+            flags,
+        )
+        rows.append(Row(row["name"], str(row["policy"]), tuple(flags)))
+    names = [row.name for row in rows]
+    _require(len(set(names)) == len(names), "rows[].name", "distinct names", names)
+
+    datasets = []
+    _require(
+        isinstance(raw["datasets"], list) and len(raw["datasets"]) >= 1,
+        "datasets",
+        "a non-empty list",
+        raw["datasets"],
+    )
+    for i, data in enumerate(raw["datasets"]):
+        _require(
+            isinstance(data, dict) and "suite_spec" in data and "episodes_per_task" in data,
+            f"datasets[{i}]",
+            'an object with "suite_spec" and "episodes_per_task"',
+            data,
+        )
+        dataset = Dataset(**data)
+        _require(
+            isinstance(dataset.episodes_per_task, int) and dataset.episodes_per_task >= 1,
+            f"datasets[{i}].episodes_per_task",
+            "a positive integer",
+            dataset.episodes_per_task,
+        )
+        datasets.append(dataset)
+
+    seeds, budgets = raw["seeds"], raw["budgets"]
+    _require(
+        isinstance(seeds, list)
+        and len(seeds) >= 1
+        and all(isinstance(s, int) and s >= 0 for s in seeds)
+        and len(set(seeds)) == len(seeds),
+        "seeds",
+        "distinct non-negative integers",
+        seeds,
+    )
+    _require(
+        isinstance(budgets, list)
+        and len(budgets) >= 1
+        and all(isinstance(b, int) and b >= 1 for b in budgets)
+        and budgets == sorted(set(budgets)),
+        "budgets",
+        "increasing positive integers",
+        budgets,
+    )
+    options = {
+        k: raw[k]
+        for k in (
+            "batch_size",
+            "eval_episodes",
+            "scenes",
+            "instruction_split",
+            "num_workers",
+            "notes",
+            "extra",
+        )
+        if k in raw
+    }
+    experiment = Experiment(
+        raw["name"], tuple(rows), tuple(datasets), tuple(seeds), tuple(budgets), **options
+    )
+    _require(experiment.scenes in SCENE_SPLITS, "scenes", f"one of {tuple(SCENE_SPLITS)}", experiment.scenes)
+    _require(
+        experiment.instruction_split in ("train", "heldout"),
+        "instruction_split",
+        '"train" or "heldout"',
+        experiment.instruction_split,
+    )
+    for key in ("batch_size", "eval_episodes"):
+        value = getattr(experiment, key)
+        _require(isinstance(value, int) and value >= 1, key, "a positive integer", value)
+    return experiment

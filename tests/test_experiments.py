@@ -1,0 +1,279 @@
+"""The experiment runner: spec checks, resumable cells, atomic results, statistics and reports.
+
+The CLI calls are replaced by a fake that writes what lerobot-train / lerobot-eval / the recorder would, so
+these tests run in seconds; `test_runner_end_to_end_with_the_real_clis` (slow) runs the real ones on a tiny
+setting.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lerobot_awm.experiments.__main__ import main as experiments_main
+from lerobot_awm.experiments.report import markdown, summary
+from lerobot_awm.experiments.runner import ExperimentRunner
+from lerobot_awm.experiments.spec import load_experiment
+from lerobot_awm.experiments.stats import paired_difference, summarize
+
+SPEC = {
+    "name": "tiny",
+    "rows": [
+        {"name": "awm", "policy": "awm_vla"},
+        {"name": "act", "policy": "act", "flags": ["--policy.chunk_size=16"]},
+    ],
+    "datasets": [{"suite_spec": "metaworld:reach,push", "episodes_per_task": 2, "render_size": 32}],
+    "seeds": [0, 1, 2],
+    "budgets": [2, 4],
+    "eval_episodes": 5,
+    "scenes": "validation",
+}
+
+
+def write_spec(tmp_path: Path, **changes) -> Path:
+    path = tmp_path / "spec.json"
+    path.write_text(json.dumps({**SPEC, **changes}))
+    return path
+
+
+class FakeCLIs:
+    """Writes what each CLI would; `fail_on` makes the n-th call raise, as an interrupted run would."""
+
+    def __init__(self, fail_on: int | None = None):
+        self.calls: list[list[str]] = []
+        self.fail_on = fail_on
+
+    def __call__(self, command: list[str], log_file: Path) -> float:
+        self.calls.append(command)
+        if self.fail_on is not None and len(self.calls) == self.fail_on:
+            raise RuntimeError("interrupted")
+        flags = dict(arg[2:].split("=", 1) for arg in command if arg.startswith("--") and "=" in arg)
+        if command[1:3] == ["-m", "lerobot_awm.envs.recording"]:
+            root = Path(command[command.index("--root") + 1])
+            (root / "meta").mkdir(parents=True)
+            (root / "meta" / "info.json").write_text("{}")
+        elif command[0].endswith("lerobot-train"):
+            for step in range(int(flags["save_freq"]), int(flags["steps"]) + 1, int(flags["save_freq"])):
+                (Path(flags["output_dir"]) / "checkpoints" / f"{step:06d}" / "pretrained_model").mkdir(
+                    parents=True
+                )
+        elif command[0].endswith("lerobot-eval"):
+            # Deterministic outcomes that depend on the checkpoint: the row (flags) and the budget.
+            checkpoint = flags["policy.path"]
+            bias = 0.8 if "/act/" in checkpoint else 0.4
+            per_task = [
+                {
+                    "task_group": task,
+                    "task_id": 0,
+                    "metrics": {
+                        "successes": [
+                            bool((i * 7 + len(checkpoint) + j) % 10 < 10 * bias)
+                            for i in range(int(flags["eval.n_episodes"]))
+                        ]
+                    },
+                }
+                for j, task in enumerate(flags["env.task"].split(","))
+            ]
+            out = Path(flags["output_dir"])
+            out.mkdir(parents=True)
+            (out / "eval_info.json").write_text(json.dumps({"per_task": per_task}))
+        return 1.5
+
+
+def runner(tmp_path: Path, execute, **changes) -> ExperimentRunner:
+    experiment = load_experiment(write_spec(tmp_path, **changes))
+    return ExperimentRunner(
+        experiment,
+        tmp_path / "results" / "tiny.json",
+        tmp_path / "work",
+        execute=execute,
+        bin_dir=Path("/bin"),
+        log=lambda message: None,
+    )
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"seeds": [0, 0]}, "seeds"),
+        ({"budgets": [4, 2]}, "budgets"),
+        ({"scenes": "test-ish"}, "scenes"),
+        ({"rows": [{"name": "a b", "policy": "act"}]}, "rows[0].name"),
+        ({"rows": [{"name": "a", "policy": "act", "flags": ["policy.x=1"]}]}, "rows[0].flags"),
+        (
+            {"datasets": [{"suite_spec": "metaworld:reach", "episodes_per_task": 0}]},
+            "datasets[0].episodes_per_task",
+        ),
+        ({"eval_episodes": 0}, "eval_episodes"),
+        ({"colour": "blue"}, "<keys>"),
+    ],
+)
+def test_experiment_errors_name_the_field(tmp_path, change, field):
+    with pytest.raises(ValueError, match=rf"`{__import__('re').escape(field)}`"):
+        load_experiment(write_spec(tmp_path, **change))
+
+
+def test_commands_use_the_same_data_steps_and_scenes_for_every_row(tmp_path):
+    fake = FakeCLIs()
+    runner(tmp_path, fake).run()
+    trains = [c for c in fake.calls if c[0].endswith("lerobot-train")]
+    evals = [c for c in fake.calls if c[0].endswith("lerobot-eval")]
+    recordings = [c for c in fake.calls if "lerobot_awm.envs.recording" in c]
+    assert len(recordings) == 1 and len(trains) == 2 * 3 and len(evals) == 2 * 3 * 2
+    assert "--policy.chunk_size=16" in trains[1] and "--policy.chunk_size=16" not in trains[0]
+    for train in trains:  # one run per (row, seed) to the largest budget, a checkpoint at every budget
+        assert {"--steps=4", "--save_freq=2", "--batch_size=32"} <= set(train)
+    for command in evals:  # validation scenes, the same first scene seed and episode count for every row
+        assert {
+            "--env.seed_split=validation",
+            "--seed=1000",
+            "--eval.n_episodes=5",
+            "--env.task=reach,push",
+            "--env.instruction_split=heldout",
+        } <= set(command)
+
+
+def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path):
+    first = runner(tmp_path, FakeCLIs())
+    first.run()
+    results = json.loads((tmp_path / "results" / "tiny.json").read_text())
+    assert len(results["cells"]) == 2 * 3 * 2
+    cell = results["cells"]["act|metaworld:reach,push|2|32px|seed1|4"]
+    assert set(cell["successes"]) == {"reach", "push"} and len(cell["successes"]["push"]) == 5
+    assert cell["train_s"] == 1.5 and cell["eval_s"] == 1.5 and len(cell["load_avg_1min"]) == 3
+    assert results["scene_seeds"]["seed_split"] == "validation" and results["scene_seeds"]["seeds"] == [
+        1000,
+        1004,
+    ]
+    again = FakeCLIs()
+    runner(tmp_path, again).run()
+    assert again.calls == []
+
+
+def test_an_interrupted_run_loses_at_most_the_cell_in_progress(tmp_path):
+    # Calls: 1 recording, then per (seed, row): 1 train + 2 evals. Fail on the 6th: the first eval of row act.
+    interrupted = FakeCLIs(fail_on=6)
+    with pytest.raises(RuntimeError, match="interrupted"):
+        runner(tmp_path, interrupted).run()
+    saved = json.loads((tmp_path / "results" / "tiny.json").read_text())["cells"]
+    assert sorted(saved) == [f"awm|metaworld:reach,push|2|32px|seed0|{budget}" for budget in (2, 4)]
+    resumed = FakeCLIs()
+    runner(tmp_path, resumed).run()
+    kinds = [c[0].rsplit("/", 1)[-1] for c in resumed.calls]
+    # act seed 0 had finished training: only its evals are redone; no recording, nothing of awm seed 0.
+    assert kinds[:2] == ["lerobot-eval", "lerobot-eval"] and "python" not in kinds
+    assert len(json.loads((tmp_path / "results" / "tiny.json").read_text())["cells"]) == 12
+
+
+def test_an_unfinished_training_run_is_started_again(tmp_path):
+    interrupted = FakeCLIs(fail_on=2)  # the first lerobot-train
+    with pytest.raises(RuntimeError):
+        runner(tmp_path, interrupted).run()
+    resumed = FakeCLIs()
+    runner(tmp_path, resumed).run()
+    assert resumed.calls[0][0].endswith("lerobot-train")
+
+
+def test_results_of_another_definition_are_refused(tmp_path):
+    runner(tmp_path, FakeCLIs()).run()
+    with pytest.raises(ValueError, match=r"differs in \['budgets'\]"):
+        runner(tmp_path, FakeCLIs(), budgets=[2, 4, 8])
+    changed_row = [{"name": "awm", "policy": "awm_vla", "flags": ["--policy.ema_decay=1.0"]}, SPEC["rows"][1]]
+    with pytest.raises(ValueError, match=r"differs in \['rows\[awm\]'\]"):
+        runner(tmp_path, FakeCLIs(), rows=changed_row)
+    added = FakeCLIs()  # adding a row is allowed: only its cells run
+    runner(tmp_path, added, rows=[*SPEC["rows"], {"name": "dp", "policy": "diffusion"}]).run()
+    assert {c[1] for c in added.calls if c[0].endswith("lerobot-train")} == {"--policy.type=diffusion"}
+
+
+def test_interval_covers_both_seed_and_scene_variation():
+    assert summarize(np.ones((3, 50)))["ci95"] == [1.0, 1.0]
+    rng = np.random.default_rng(0)
+    same_seeds = (rng.random((1, 50)) < 0.5).repeat(3, axis=0).astype(float)
+    spread_seeds = same_seeds.copy()
+    spread_seeds[0], spread_seeds[2] = 0.0, 1.0  # seeds disagree: one fails everything, one succeeds
+    narrow, wide = summarize(same_seeds), summarize(spread_seeds)
+    assert narrow["std_over_seeds"] == 0.0 and wide["std_over_seeds"] > 0.4
+    assert wide["ci95"][1] - wide["ci95"][0] > narrow["ci95"][1] - narrow["ci95"][0] > 0.1
+    assert narrow["ci95"][0] <= narrow["mean"] <= narrow["ci95"][1]
+
+
+def test_paired_difference_is_scene_by_scene():
+    rng = np.random.default_rng(1)
+    base = (rng.random((3, 50)) < 0.5).astype(float)
+    better = np.maximum(base, (rng.random((3, 50)) < 0.3))  # never worse on any scene
+    difference = paired_difference(better, base)
+    assert difference["mean"] == pytest.approx(better.mean() - base.mean())
+    assert difference["ci95"][0] > 0  # a consistent gain on the same scenes is significant
+    with pytest.raises(ValueError, match="same seeds and scenes"):
+        paired_difference(better[:2], base)
+
+
+def test_report_tabulates_complete_groups_and_says_what_is_missing(tmp_path):
+    interrupted = FakeCLIs(fail_on=6)
+    with pytest.raises(RuntimeError):
+        runner(tmp_path, interrupted).run()
+    results = json.loads((tmp_path / "results" / "tiny.json").read_text())
+    assert summary(results) == {}  # one seed of three: nothing complete
+    assert "| awm | not run (1/3 seeds) |" in markdown(results)
+    runner(tmp_path, FakeCLIs()).run()
+    results = json.loads((tmp_path / "results" / "tiny.json").read_text())
+    table = summary(results)
+    act, awm = table["act|metaworld:reach,push|2|32px|4"], table["awm|metaworld:reach,push|2|32px|4"]
+    assert act["all"]["mean"] > awm["all"]["mean"]
+    assert act["difference_vs_awm"]["mean"] == pytest.approx(act["all"]["mean"] - awm["all"]["mean"])
+    assert set(act) >= {"reach", "push", "all"}
+    text = markdown(results)
+    assert "validation" in text and "two-way bootstrap" in text and "not run" not in text
+
+
+def test_report_command_writes_table_and_chart(tmp_path, capsys):
+    runner(tmp_path, FakeCLIs()).run()
+    results_path = tmp_path / "results" / "tiny.json"
+    experiments_main(["report", str(results_path)])
+    assert results_path.with_suffix(".md").read_text().startswith("# tiny")
+    assert results_path.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| act |" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_runner_end_to_end_with_the_real_clis(tmp_path):
+    spec = {
+        "name": "e2e",
+        "seeds": [0],
+        "budgets": [2, 4],
+        "eval_episodes": 2,
+        "batch_size": 4,
+        "num_workers": 0,
+        "rows": [
+            {
+                "name": "awm",
+                "policy": "awm_vla",
+                "flags": [
+                    "--policy.hidden_dim=32",
+                    "--policy.num_heads=2",
+                    "--policy.cnn_channels=[8,16]",
+                    "--policy.num_vl_queries=8",
+                    "--policy.num_future_tokens=8",
+                    "--policy.dit_layers=4",
+                    "--policy.alignment_layer=3",
+                    "--policy.chunk_size=4",
+                    "--policy.n_action_steps=2",
+                    "--policy.future_offset=3",
+                ],
+            }
+        ],
+        "datasets": [{"suite_spec": "metaworld:reach", "episodes_per_task": 1, "render_size": 32}],
+    }
+    path = tmp_path / "e2e.json"
+    path.write_text(json.dumps(spec))
+    experiments_main(
+        ["run", str(path), "--results-dir", str(tmp_path / "results"), "--work-dir", str(tmp_path / "work")]
+    )
+    results = json.loads((tmp_path / "results" / "e2e.json").read_text())
+    assert len(results["cells"]) == 2
+    assert all(len(cell["successes"]["reach"]) == 2 for cell in results["cells"].values())
+    assert (tmp_path / "results" / "e2e.md").is_file() and (tmp_path / "results" / "e2e.png").is_file()
