@@ -11,6 +11,7 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from .checkpoint_compat import apply_field_aliases
+from .config_errors import logs_config_errors
 from .loss_weighting import LOSS_WEIGHTINGS
 from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key, is_object_key
 
@@ -166,6 +167,7 @@ class AWMVLAConfig(PreTrainedConfig):
     scheduler_decay_steps: int = 30_000  # Cosine decay steps (scaled down for shorter runs)
     scheduler_decay_lr: float = 3e-6  # Learning rate at the end of the decay
 
+    @logs_config_errors
     def __post_init__(self):
         super().__post_init__()
         apply_field_aliases(self)  # renamed / removed fields of older versions (checkpoint_compat.py)

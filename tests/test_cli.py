@@ -107,3 +107,20 @@ def test_lerobot_train_then_lerobot_eval_end_to_end(tmp_path):
     ], cwd=tmp_path)
     info = json.loads((eval_dir / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
+
+
+@pytest.mark.parametrize(("cli", "flags", "words"), [
+    ("lerobot-train", ["--policy.type=awm_vla", "--policy.hidden_dim=130", "--policy.num_heads=4"],
+     "`num_heads` = 4; expected a divisor of hidden_dim=130"),
+    ("lerobot-train", ["--policy.type=awm_vla", "--policy.loss_weighting=magic"],
+     "`loss_weighting` = 'magic'; expected one of ('fixed', 'mgda', 'mgda_ub')"),
+    ("lerobot-eval", ["--policy.path=unused", "--env.type=awm_metaworld", "--env.render_size=8"],
+     "render_size: expected an int in [32, 512] (pixels), got 8"),
+])
+def test_config_errors_reach_the_cli_user_in_our_words(tmp_path, cli, flags, words):
+    # draccus would otherwise end with "Couldn't instantiate class ... using the given arguments" alone.
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    dataset = ["--dataset.repo_id=local/none", f"--dataset.root={tmp_path / 'none'}"]
+    args = [BIN / cli, *flags, *(dataset if cli == "lerobot-train" else [])]
+    result = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode != 0 and words in result.stdout + result.stderr

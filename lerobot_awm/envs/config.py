@@ -15,6 +15,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig, _make_vec_env_cls
 from lerobot.utils.constants import ACTION
 
+from lerobot_awm.config_errors import logs_config_errors
 from lerobot_awm.envs.suites import (
     DEFAULT_RENDER_SIZE,
     EVALUATION_SEED_SPLITS,
@@ -41,6 +42,7 @@ class AwmSuiteConfig(EnvConfig):
     novel_appearance: bool = False  # flat colours never used in training
     seed_split: str = "eval"  # scenes: "eval" (test, for reported results) or "validation" (for tuning)
 
+    @logs_config_errors
     def __post_init__(self) -> None:
         suite = self.suite
         suite.resolve_tasks(self.task)
