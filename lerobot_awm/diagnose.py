@@ -16,7 +16,10 @@ activations (last Euler step) are compared with the real frame `future_offset` s
     H steps ahead, against predicting each slot's mean position and (future) against the policy's own "now"
     prediction, i.e. predicting no motion; "moves or not" accuracy against always answering the majority;
     direction cosine of the predicted vs the real displacement of the objects that really moved
-    (lerobot_awm.metrics).
+    (lerobot_awm.metrics);
+  - scene_probe: how well each object's position now can be read linearly from the tokens of the online
+    encoder (what the DiT sees) and of the EMA target (what alignment aims at), on held-out episodes of the
+    dataset, against each slot's mean position (`metrics.position_probe`).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from lerobot.policies.factory import make_pre_post_processors
 
 from .alignment import target_spread
 from .files import write_json_atomically
-from .metrics import matched_and_shuffled, mean_or_none, readout_report
+from .metrics import matched_and_shuffled, mean_or_none, position_probe, readout_report
 from .modeling_awm_vla import AWMVLAPolicy
 
 
@@ -54,9 +57,15 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
 
     align, align_shuffled, align_current, spreads, obj, obj_shuffled = [], [], [], [], [], []
     real_now, real_future, predicted_now, predicted_future, present, presence_correct = [], [], [], [], [], []
+    scene = {"online": [], "target": []} if cfg.uses_target_encoder else {"online": []}
+    episodes = []
     for raw in loader:
         with torch.inference_mode():
-            probe = policy.probe_world_model(preprocessor(raw))  # predicts from the current frame only
+            batch = preprocessor(raw)
+            probe = policy.probe_world_model(batch)  # predicts from the current frame only
+            for name, tokens in scene.items():
+                tokens.append(policy.scene_tokens(batch, target=name == "target").flatten(1).numpy())
+        episodes.append(raw["episode_index"].numpy())
         if probe.global_predicted is not None:
             valid = probe.future_valid[:, None].expand(probe.global_target.shape[:2])  # (B, M)
             matched, shuffled = matched_and_shuffled(probe.global_predicted, probe.global_target, valid)
@@ -109,6 +118,12 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
                 cfg.rationale_move_threshold,
             )
         )
+        # What the encoders know of the scene: object positions now, read linearly from their tokens.
+        positions, now_present = np.concatenate(real_now), np.concatenate(present)[:, 0]
+        report["scene_probe"] = {
+            name: position_probe(np.concatenate(tokens), positions, now_present, np.concatenate(episodes))
+            for name, tokens in scene.items()
+        }
     return report
 
 

@@ -90,3 +90,48 @@ def readout_report(real_now, real_future, predicted_now, predicted_future, prese
         "position_error_future_if_static_m": error(predicted_now, real_future, both_ok),
         **motion,
     }
+
+
+PROBE_RIDGE = (0.1, 1.0, 1e1, 1e2, 1e3, 1e4, 1e5)  # strengths tried; the best held-out error is kept
+
+
+def position_probe(features: np.ndarray, positions: np.ndarray, present: np.ndarray, episodes: np.ndarray,
+                   folds: int = 5) -> dict:
+    """How well object positions can be read linearly from features, on episodes the probe was not fit on.
+
+    features (N, F); positions (N, K, 3) metres; present (N, K) bool; episodes (N,) episode of each frame.
+    Ridge regression on standardised features, folds of whole episodes (frames of one episode are nearly
+    alike, so frame folds would leak), against predicting each slot's mean position of the training folds.
+    The ridge strength is picked on the same folds, so the probe's error is slightly optimistic.
+    """
+    groups = np.unique(episodes)
+    fold_of = np.searchsorted(groups, episodes) % folds  # (N,)
+    target = positions.reshape(len(positions), -1)  # (N, 3K)
+    errors = {alpha: np.zeros(present.shape) for alpha in PROBE_RIDGE}  # (N, K) per frame and slot
+    baseline = np.zeros(present.shape)
+    for fold in range(min(folds, len(groups))):
+        train, test = fold_of != fold, fold_of == fold
+        mean, std = features[train].mean(0), features[train].std(0) + 1e-6
+        x_train, x_test = (features[train] - mean) / std, (features[test] - mean) / std
+        y_mean = target[train].mean(0)
+        gram = x_train @ x_train.T  # (n, n): the dual form is cheap when features outnumber frames
+        for alpha in PROBE_RIDGE:
+            dual = np.linalg.solve(gram + alpha * np.eye(len(gram)), target[train] - y_mean)
+            predicted = (x_test @ x_train.T @ dual + y_mean).reshape(-1, *positions.shape[1:])  # (n, K, 3)
+            errors[alpha][test] = np.linalg.norm(predicted - positions[test], axis=-1)
+        counts = np.maximum(present[train].sum(0), 1)[:, None]  # (K, 1)
+        slot_mean = (positions[train] * present[train][..., None]).sum(0) / counts  # (K, 3)
+        baseline[test] = np.linalg.norm(slot_mean[None] - positions[test], axis=-1)
+    best = min(PROBE_RIDGE, key=lambda alpha: errors[alpha][present].mean())
+
+    def per_slot(error):
+        return [round(float(error[:, k][present[:, k]].mean()), 4) if present[:, k].any() else None
+                for k in range(present.shape[1])]
+
+    return {
+        "position_error_m": float(errors[best][present].mean()),
+        "slot_mean_error_m": float(baseline[present].mean()),
+        "per_slot_error_m": per_slot(errors[best]), "per_slot_slot_mean_error_m": per_slot(baseline),
+        "ridge": best, "frames": int(len(features)), "episodes": int(len(groups)),
+        "features": int(features.shape[1]),
+    }

@@ -195,6 +195,16 @@ class AWMVLAModel(nn.Module):
         return loss, info
 
     @torch.no_grad()
+    def scene_tokens(self, batch: dict, target: bool = False) -> Tensor:
+        """The vision-language tokens (B, Q, D) of the current frame: the online encoder's (what the DiT
+        reads) or, with `target`, the EMA target encoder's (what the alignment aims at)."""
+        observation = read_observation(batch, self.config, need_future=False)
+        encoder = self.target_encoder if target else self.vl_encoder
+        if encoder is None:
+            raise ValueError("awm_vla: this policy has no target encoder (no alignment that needs one).")
+        return encoder(observation.current.images, *self._language(observation))
+
+    @torch.no_grad()
     def probe(self, batch: dict) -> WorldModelProbe:
         """The world model's predictions for a batch with future frames, next to their alignment targets.
 

@@ -114,6 +114,12 @@ class AWMVLAPolicy(PreTrainedPolicy):
         self.eval()
         return self.model.probe(batch)
 
+    @torch.no_grad()
+    def scene_tokens(self, batch: dict[str, Tensor], target: bool = False) -> Tensor:
+        """Vision-language tokens (B, Q, D) of the current frame, online or (`target`) EMA target encoder."""
+        self.eval()
+        return self.model.scene_tokens(batch, target)
+
     # --- rationales ----------------------------------------------------------------------------------
 
     @property

@@ -142,3 +142,23 @@ def test_readout_report_scores_perfect_static_and_mean_predictions():
     present[:, 1, 0] = False  # slot 0's future is padding: slot 0 no longer scored in the future
     masked = readout_report(now, future, now, now, present, threshold=0.02)
     assert masked["objects_scored"] == 50 and masked["moving_objects_scored"] == 0
+
+
+def test_position_probe_reads_positions_that_the_features_hold_and_not_others():
+    import numpy as np
+
+    from lerobot_awm.metrics import position_probe
+
+    rng = np.random.default_rng(0)
+    episodes = np.repeat(np.arange(20), 10)  # 20 episodes of 10 frames
+    positions = rng.uniform(-0.3, 0.3, size=(200, 2, 3))
+    present = np.ones((200, 2), dtype=bool)
+    present[:, 1] = episodes % 2 == 0  # slot 1 exists in half of the episodes
+    mixing = rng.normal(size=(6, 40))
+    holding = positions.reshape(200, 6) @ mixing + 0.01 * rng.normal(size=(200, 40))  # positions, linearly
+    blind = rng.normal(size=(200, 40))  # nothing about them
+    good = position_probe(holding, positions, present, episodes)
+    bad = position_probe(blind, positions, present, episodes)
+    assert good["position_error_m"] < 0.02 < 0.1 < good["slot_mean_error_m"]
+    assert bad["position_error_m"] > 0.9 * bad["slot_mean_error_m"]
+    assert good["episodes"] == 20 and good["per_slot_error_m"][1] is not None
