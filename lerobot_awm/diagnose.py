@@ -57,14 +57,15 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
 
     align, align_shuffled, align_current, spreads, obj, obj_shuffled = [], [], [], [], [], []
     real_now, real_future, predicted_now, predicted_future, present, presence_correct = [], [], [], [], [], []
-    scene = {"online": [], "target": []} if cfg.uses_target_encoder else {"online": []}
+    scene = {"online": [], "target": []}
     episodes = []
     for raw in loader:
         with torch.inference_mode():
             batch = preprocessor(raw)
             probe = policy.probe_world_model(batch)  # predicts from the current frame only
-            for name, tokens in scene.items():
-                tokens.append(policy.scene_tokens(batch, target=name == "target").flatten(1).numpy())
+        scene["online"].append(probe.scene_tokens.flatten(1).numpy())
+        if probe.target_scene_tokens is not None:
+            scene["target"].append(probe.target_scene_tokens.flatten(1).numpy())
         episodes.append(raw["episode_index"].numpy())
         if probe.global_predicted is not None:
             valid = probe.future_valid[:, None].expand(probe.global_target.shape[:2])  # (B, M)
@@ -123,6 +124,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
         report["scene_probe"] = {
             name: position_probe(np.concatenate(tokens), positions, now_present, np.concatenate(episodes))
             for name, tokens in scene.items()
+            if tokens
         }
     return report
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from lerobot.policies.common.flow_matching import euler_integrate, sample_noise
@@ -32,6 +33,12 @@ from .vision import MultiCameraEncoder
 from .vl_encoder import VisionLanguageEncoder
 
 
+class ActionSample(NamedTuple):
+    actions: Tensor  # (B, chunk, A)
+    future_activations: Tensor  # (B, M, D) at the alignment layer, last Euler step
+    scene_tokens: Tensor  # (B, Q, D) the vision-language tokens the DiT read
+
+
 @dataclass
 class WorldModelProbe:
     """What the world model predicts for a batch at inference (current frame only, last Euler step), next
@@ -41,6 +48,8 @@ class WorldModelProbe:
 
     future_activations: Tensor  # (B, M, D)
     future_valid: Tensor  # (B,) bool: the future frame exists (not episode padding)
+    scene_tokens: Tensor  # (B, Q, D) the online encoder's tokens of the current frame (what the DiT reads)
+    target_scene_tokens: Tensor | None = None  # (B, Q, D) the EMA target's tokens of the current frame
     global_predicted: Tensor | None = None  # (B, M, D) projected activations
     global_target: Tensor | None = None  # (B, M, D) centred target of the future frame
     global_target_current: Tensor | None = None  # (B, M, D) centred target of the current frame
@@ -55,6 +64,9 @@ class WorldModelProbe:
 
 
 class AWMVLAModel(nn.Module):
+    """Encoder, DiT, EMA target and objectives, built from the config in a fixed order (the order fixes the
+    initial weights for a given seed)."""
+
     def __init__(self, config: AWMVLAConfig):
         super().__init__()
         self.config = config
@@ -126,10 +138,9 @@ class AWMVLAModel(nn.Module):
 
     def sample_actions(
         self, observation: Observation, noise: Tensor | None = None, future_token_offset: Tensor | None = None
-    ) -> tuple[Tensor, Tensor]:
-        """An action chunk (B, chunk, A) by `num_inference_steps` Euler steps from `noise`, and the
-        future-token activations (B, M, D) of the last step. Reads the current frame only; the target encoder
-        never runs."""
+    ) -> ActionSample:
+        """An action chunk by `num_inference_steps` Euler steps from `noise`, with what produced it. Reads the
+        current frame only; the target encoder never runs."""
         cfg = self.config
         context = self.vl_encoder(observation.current.images, *self._language(observation))  # (B, Q, D)
         device = observation.state.device
@@ -146,7 +157,7 @@ class AWMVLAModel(nn.Module):
             return out.velocity
 
         actions = euler_integrate(velocity, noise.to(device), cfg.num_inference_steps)
-        return actions, activations[-1]
+        return ActionSample(actions, activations[-1], context)
 
     def compute_loss(self, batch: dict) -> tuple[Tensor, dict[str, float]]:
         """Flow matching plus the alignment losses, combined by the loss weighting.
@@ -195,16 +206,6 @@ class AWMVLAModel(nn.Module):
         return loss, info
 
     @torch.no_grad()
-    def scene_tokens(self, batch: dict, target: bool = False) -> Tensor:
-        """The vision-language tokens (B, Q, D) of the current frame: the online encoder's (what the DiT
-        reads) or, with `target`, the EMA target encoder's (what the alignment aims at)."""
-        observation = read_observation(batch, self.config, need_future=False)
-        encoder = self.target_encoder if target else self.vl_encoder
-        if encoder is None:
-            raise ValueError("awm_vla: this policy has no target encoder (no alignment that needs one).")
-        return encoder(observation.current.images, *self._language(observation))
-
-    @torch.no_grad()
     def probe(self, batch: dict) -> WorldModelProbe:
         """The world model's predictions for a batch with future frames, next to their alignment targets.
 
@@ -213,14 +214,16 @@ class AWMVLAModel(nn.Module):
         """
         cfg = self.config
         observation = read_observation(batch, cfg, need_future=True)
-        _, activations = self.sample_actions(observation)
-        probe = WorldModelProbe(activations, observation.future.valid)
+        sample = self.sample_actions(observation)
+        activations = sample.future_activations
+        probe = WorldModelProbe(activations, observation.future.valid, sample.scene_tokens)
         language = self._language(observation)
         if self.target_encoder is not None:
             views = [
                 TargetView(*self.target_encoder(f.images, *language, return_camera_tokens=True))
                 for f in (observation.current, observation.future)
             ]
+            probe.target_scene_tokens = views[0].embedding
         if self.global_alignment is not None:
             valid = observation.future.valid
             probe.global_predicted = self.global_alignment.predict(activations)

@@ -100,25 +100,18 @@ class AWMVLAPolicy(PreTrainedPolicy):
         """
         self.eval()
         observation = read_observation(batch, self.config, need_future=False)
-        actions, self._last_future_activations = self.model.sample_actions(
-            observation, noise, future_token_offset
-        )
+        sample = self.model.sample_actions(observation, noise, future_token_offset)
+        self._last_future_activations = sample.future_activations
         self._last_rationale = None
         if self.explains and self._rationale_log is not None:
             self._rationale_log.append(self.last_rationale)
-        return actions
+        return sample.actions
 
     @torch.no_grad()
     def probe_world_model(self, batch: dict[str, Tensor]) -> WorldModelProbe:
         """Predictions of the world model for a batch with future frames, next to their alignment targets."""
         self.eval()
         return self.model.probe(batch)
-
-    @torch.no_grad()
-    def scene_tokens(self, batch: dict[str, Tensor], target: bool = False) -> Tensor:
-        """Vision-language tokens (B, Q, D) of the current frame, online or (`target`) EMA target encoder."""
-        self.eval()
-        return self.model.scene_tokens(batch, target)
 
     # --- rationales ----------------------------------------------------------------------------------
 
