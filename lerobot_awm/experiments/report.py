@@ -144,7 +144,11 @@ def chart(results: dict, path: Path) -> Path:
         axis.set_ylabel("success (%)")
         axis.set_ylim(0, 100)
         axis.grid(alpha=0.3)
-        axis.legend(fontsize=8)
+        if axis.lines:
+            axis.legend(fontsize=8)
+        else:
+            axis.text(0.5, 0.5, "no row has every seed yet", ha="center", va="center",
+                      transform=axis.transAxes)
     figure.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
