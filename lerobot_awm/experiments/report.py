@@ -94,13 +94,15 @@ def markdown(results: dict) -> str:
             ]
             for row in experiment["rows"]:
                 entry = table.get(f"{row['name']}|{key}|{budget}")
-                if entry is None:
-                    done = sum(
-                        1
+                if entry is None:  # not every seed yet: the seeds done so far, without a mean or interval
+                    done = {
+                        c["seed"]: c["success_rate"]
                         for c in results["cells"].values()
                         if (c["row"], c["dataset"], c["budget"]) == (row["name"], key, budget)
-                    )
-                    lines.append(f"| {row['name']} | not run ({done}/{len(seeds)} seeds) | | | | | |")
+                    }
+                    so_far = ", ".join(f"seed {s}: {_percent(rate)}" for s, rate in sorted(done.items()))
+                    status = f"not run ({len(done)}/{len(seeds)} seeds)"
+                    lines.append(f"| {row['name']} | {status} | | | {so_far} | | |")
                     continue
                 overall = entry["all"]
                 delta = entry.get("difference_vs_" + reference)
