@@ -218,7 +218,7 @@ def test_report_tabulates_complete_groups_and_says_what_is_missing(tmp_path):
         runner(tmp_path, interrupted).run()
     results = json.loads((tmp_path / "results" / "tiny.json").read_text())
     assert summary(results) == {}  # one seed of three: nothing complete
-    assert "| awm | not run (1/3 seeds) |" in markdown(results)
+    assert "| awm | incomplete (1/3 seeds) | | | seed 0: " in markdown(results)
     runner(tmp_path, FakeCLIs()).run()
     results = json.loads((tmp_path / "results" / "tiny.json").read_text())
     table = summary(results)
@@ -227,7 +227,7 @@ def test_report_tabulates_complete_groups_and_says_what_is_missing(tmp_path):
     assert act["difference_vs_awm"]["mean"] == pytest.approx(act["all"]["mean"] - awm["all"]["mean"])
     assert set(act) >= {"reach", "push", "all"}
     text = markdown(results)
-    assert "validation" in text and "two-way bootstrap" in text and "not run" not in text
+    assert "validation" in text and "two-way bootstrap" in text and "incomplete" not in text
 
 
 def test_report_command_writes_table_and_chart(tmp_path, capsys):

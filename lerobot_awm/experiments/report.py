@@ -96,13 +96,14 @@ def markdown(results: dict) -> str:
                 entry = table.get(f"{row['name']}|{key}|{budget}")
                 if entry is None:  # not every seed yet: the seeds done so far, without a mean or interval
                     done = {
-                        c["seed"]: c["success_rate"]
+                        c["seed"]: c
                         for c in results["cells"].values()
                         if (c["row"], c["dataset"], c["budget"]) == (row["name"], key, budget)
                     }
-                    so_far = ", ".join(f"seed {s}: {_percent(rate)}" for s, rate in sorted(done.items()))
-                    status = f"not run ({len(done)}/{len(seeds)} seeds)"
-                    lines.append(f"| {row['name']} | {status} | | | {so_far} | | |")
+                    so_far = ", ".join(f"seed {s}: {_percent(done[s]['success_rate'])}" for s in sorted(done))
+                    status = f"incomplete ({len(done)}/{len(seeds)} seeds)"
+                    cost = f"{np.mean([c['train_s_per_step'] for c in done.values()]):.2f}" if done else ""
+                    lines.append(f"| {row['name']} | {status} | | | {so_far} | | {cost} |")
                     continue
                 overall = entry["all"]
                 delta = entry.get("difference_vs_" + reference)
