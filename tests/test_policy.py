@@ -149,7 +149,7 @@ def test_select_action_uses_the_action_queue():
     second = policy.select_action(batch)
     torch.testing.assert_close(first, chunk[:, 0])
     torch.testing.assert_close(second, chunk[:, 1])
-    assert len(policy._action_queue) == 0  # n_action_steps = 2 consumed, the next call predicts again
+    assert policy.needs_new_chunk  # n_action_steps = 2 consumed, the next call predicts again
 
 
 def test_save_and_load_give_identical_actions(tmp_path):
