@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from functools import reduce
 from pathlib import Path
 
@@ -84,23 +84,11 @@ def load_experiment(path: str | Path) -> Experiment:
     except (OSError, json.JSONDecodeError) as error:
         raise ValueError(f"experiment: cannot read {path}: {error}") from error
     _require(isinstance(raw, dict), "<file>", "a JSON object", type(raw).__name__)
-    known = {
-        "name",
-        "rows",
-        "datasets",
-        "seeds",
-        "budgets",
-        "batch_size",
-        "eval_episodes",
-        "scenes",
-        "instruction_split",
-        "num_workers",
-        "notes",
-        "extra",
-    }
+    known = {f.name for f in fields(Experiment)}
+    required = {f.name for f in fields(Experiment) if f.default is MISSING and f.default_factory is MISSING}
     unknown = sorted(set(raw) - known)
     _require(not unknown, "<keys>", f"only {sorted(known)}", unknown)
-    for key in ("name", "rows", "datasets", "seeds", "budgets"):
+    for key in sorted(required):
         _require(key in raw, key, "to be present", None)
     _require(
         isinstance(raw["name"], str) and bool(NAME.match(raw["name"])),
@@ -179,19 +167,7 @@ def load_experiment(path: str | Path) -> Experiment:
         "increasing positive integers",
         budgets,
     )
-    options = {
-        k: raw[k]
-        for k in (
-            "batch_size",
-            "eval_episodes",
-            "scenes",
-            "instruction_split",
-            "num_workers",
-            "notes",
-            "extra",
-        )
-        if k in raw
-    }
+    options = {key: raw[key] for key in known - required if key in raw}
     experiment = Experiment(
         raw["name"], tuple(rows), tuple(datasets), tuple(seeds), tuple(budgets), **options
     )
