@@ -129,29 +129,32 @@ def chart(results: dict, path: Path) -> Path:
     figure, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 3.6), squeeze=False)
     for axis, dataset in zip(axes[0], datasets, strict=True):
         key = f"{dataset['suite_spec']}|{dataset['episodes_per_task']}|{dataset['render_size']}px"
-        for row in experiment["rows"]:
+        for index, row in enumerate(experiment["rows"]):
+            colour = f"C{index}"
+            cells = [c for c in results["cells"].values() if (c["row"], c["dataset"]) == (row["name"], key)]
+            for seed in sorted({c["seed"] for c in cells}):  # every seed's own curve, faint
+                curve = sorted((c["budget"], 100 * c["success_rate"]) for c in cells if c["seed"] == seed)
+                axis.plot(*zip(*curve, strict=True), color=colour, alpha=0.3, linewidth=1, marker=".")
             points = [
                 (b, table[f"{row['name']}|{key}|{b}"]["all"])
                 for b in experiment["budgets"]
                 if f"{row['name']}|{key}|{b}" in table
             ]
+            label = row["name"] if points else f"{row['name']} (seeds so far)"
             if not points:
+                axis.plot([], [], color=colour, alpha=0.3, label=label)
                 continue
             steps = [b for b, _ in points]
             means = np.array([100 * s["mean"] for _, s in points])
             lows = means - np.array([100 * s["ci95"][0] for _, s in points])
             highs = np.array([100 * s["ci95"][1] for _, s in points]) - means
-            axis.errorbar(steps, means, yerr=[lows, highs], marker="o", capsize=4, label=row["name"])
+            axis.errorbar(steps, means, yerr=[lows, highs], marker="o", capsize=4, color=colour, label=label)
         axis.set_title(f"{dataset['suite_spec']} ({experiment['scenes']} scenes)", fontsize=9)
         axis.set_xlabel("training steps")
         axis.set_ylabel("success (%)")
         axis.set_ylim(0, 100)
         axis.grid(alpha=0.3)
-        if axis.lines:
-            axis.legend(fontsize=8)
-        else:
-            axis.text(0.5, 0.5, "no row has every seed yet", ha="center", va="center",
-                      transform=axis.transAxes)
+        axis.legend(fontsize=7, title="faint: one seed; bars: mean, 95%", title_fontsize=7)
     figure.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
