@@ -6,6 +6,7 @@ partial run never shows a mean over fewer seeds than the experiment asks for (th
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +81,10 @@ def markdown(results: dict) -> str:
     ]
     if experiment.get("notes"):
         lines += ["", experiment["notes"]]
+    paths = Counter(cell.get("data_path", "lerobot") for cell in results["cells"].values())
+    if paths:
+        described = ", ".join(f"{DATA_PATHS[path]} ({count} cells)" for path, count in sorted(paths.items()))
+        lines += ["", f"s/step: training wall-clock per step; datasets read through {described}."]
     table = summary(results)
     for dataset in experiment["datasets"]:
         key = f"{dataset['suite_spec']}|{dataset['episodes_per_task']}|{dataset['render_size']}px"
@@ -114,6 +119,9 @@ def markdown(results: dict) -> str:
                     f"| {_interval(overall)} | {per_seed} | {delta_text} | {entry['train_s_per_step']:.2f} |"
                 )
     return "\n".join(lines) + "\n"
+
+
+DATA_PATHS = {"frame_cache": "lerobot_awm's frame cache", "lerobot": "LeRobot's own reader"}
 
 
 def chart(results: dict, path: Path) -> Path:

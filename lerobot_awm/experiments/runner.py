@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from lerobot_awm import frame_cache
 from lerobot_awm.files import write_json_atomically
 
 from .spec import FIRST_SCENE_SEED, Dataset, Experiment, Row
@@ -63,12 +64,23 @@ def _commit() -> str:
     return head.stdout.strip() + ("+uncommitted" if dirty else "")
 
 
+def cli_environment() -> dict[str, str]:
+    """The environment of every CLI call. Datasets and weights are local: no hub look-ups, no wandb, unless
+    the caller's environment asks; every policy reads its dataset through the frame cache unless the caller
+    turned it off, so that none waits on data longer than another."""
+    return {"HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", frame_cache.ENV_VAR: "1", **os.environ}
+
+
+def data_path() -> str:
+    """How training runs read their datasets: "frame_cache" or "lerobot" (LeRobot's own reader)."""
+    return "frame_cache" if frame_cache.enabled_by_environment(cli_environment()) else "lerobot"
+
+
 def run_command(command: list[str], log_file: Path) -> float:
     """Runs one CLI call with its output in `log_file`; returns its wall-clock seconds (a failure names the
     log)."""
     log_file.parent.mkdir(parents=True, exist_ok=True)
-    # Datasets and weights are local: no hub look-ups, no wandb, unless the caller's environment asks.
-    env = {"HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", **os.environ}
+    env = cli_environment()
     start = time.monotonic()
     with log_file.open("w") as log:
         status = subprocess.run(
@@ -189,6 +201,8 @@ class ExperimentRunner:
                     "success_rate": _rate(successes),
                     "train_s": train["train_s"],
                     "train_s_per_step": train["train_s"] / max(self.experiment.budgets),
+                    # Runs recorded before the frame cache existed read through LeRobot's reader.
+                    "data_path": train.get("data_path", "lerobot"),
                     "eval_s": eval_s,
                     "load_avg_1min": [train["load_avg_1min"], load_before[0], os.getloadavg()[0]],
                     "commit": _commit(),
@@ -242,7 +256,7 @@ class ExperimentRunner:
         train_s = self.execute(
             self.train_command(row, dataset, data_root, seed, train_dir), train_dir.parent / "train.log"
         )
-        record = {"train_s": train_s, "load_avg_1min": load}
+        record = {"train_s": train_s, "load_avg_1min": load, "data_path": data_path()}
         write_json_atomically(done_file, record)
         return record
 
