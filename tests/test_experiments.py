@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lerobot_awm import frame_cache
 from lerobot_awm.experiments.__main__ import main as experiments_main
 from lerobot_awm.experiments.report import markdown, summary
-from lerobot_awm.experiments.runner import ExperimentRunner
+from lerobot_awm.experiments.runner import ExperimentRunner, cli_environment, data_path
 from lerobot_awm.experiments.spec import load_experiment
 from lerobot_awm.experiments.stats import paired_difference, summarize
 
@@ -144,6 +145,7 @@ def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path)
     cell = results["cells"]["act|metaworld:reach,push|2|32px|seed1|4"]
     assert set(cell["successes"]) == {"reach", "push"} and len(cell["successes"]["push"]) == 5
     assert cell["train_s"] == 1.5 and cell["eval_s"] == 1.5 and len(cell["load_avg_1min"]) == 3
+    assert cell["data_path"] == "frame_cache"
     assert results["scene_seeds"]["seed_split"] == "validation" and results["scene_seeds"]["seeds"] == [
         1000,
         1004,
@@ -151,6 +153,16 @@ def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path)
     again = FakeCLIs()
     runner(tmp_path, again).run()
     assert again.calls == []
+
+
+def test_every_cli_reads_data_through_the_frame_cache_unless_the_caller_turns_it_off(monkeypatch):
+    monkeypatch.delenv(frame_cache.ENV_VAR, raising=False)
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+    env = cli_environment()
+    assert frame_cache.enabled_by_environment(env) and env["HF_HUB_OFFLINE"] == "1"
+    assert data_path() == "frame_cache"
+    monkeypatch.setenv(frame_cache.ENV_VAR, "0")
+    assert not frame_cache.enabled_by_environment(cli_environment()) and data_path() == "lerobot"
 
 
 def test_an_interrupted_run_loses_at_most_the_cell_in_progress(tmp_path):
