@@ -109,6 +109,13 @@ def runner(tmp_path: Path, execute, **changes) -> ExperimentRunner:
             "datasets[0].episodes_per_task",
         ),
         ({"eval_episodes": 0}, "eval_episodes"),
+        ({"rows": [{"name": "a", "policy": "act", "trained_as": "b"}]}, "rows[0].trained_as"),
+        (
+            {"rows": [{"name": "a", "policy": "act"}, {"name": "b", "policy": "act", "trained_as": "a",
+                                                      "flags": ["--policy.x=1"]}]},
+            "rows[1]",
+        ),
+        ({"rows": [{"name": "a", "policy": "act", "eval_flags": ["x=1"]}]}, "rows[0].eval_flags"),
         ({"colour": "blue"}, "<keys>"),
     ],
 )
@@ -135,6 +142,36 @@ def test_commands_use_the_same_data_steps_and_scenes_for_every_row(tmp_path):
             "--env.task=reach,push",
             "--env.instruction_split=heldout",
         } <= set(command)
+
+
+def test_an_inference_setting_row_evaluates_the_checkpoints_of_the_row_it_names(tmp_path):
+    rows = [*SPEC["rows"], {"name": "awm_4_steps", "policy": "awm_vla", "trained_as": "awm",
+                            "eval_flags": ["--policy.n_action_steps=4"]}]  # fmt: skip
+    fake = FakeCLIs()
+    runner(tmp_path, fake, rows=rows).run()
+    trains = [c for c in fake.calls if c[0].endswith("lerobot-train")]
+    evals = [c for c in fake.calls if c[0].endswith("lerobot-eval")]
+    assert len(trains) == 2 * 3 and len(evals) == 3 * 3 * 2  # no training of its own
+    setting = [c for c in evals if "--policy.n_action_steps=4" in c]
+    assert len(setting) == 3 * 2
+    for command in setting:
+        checkpoint = next(a for a in command if a.startswith("--policy.path="))
+        assert "/runs/awm/" in checkpoint and "/eval_" not in checkpoint
+        assert any(a.startswith("--output_dir=") and "/runs/awm_4_steps/" in a for a in command)
+    cells = json.loads((tmp_path / "results" / "tiny.json").read_text())["cells"]
+    cell = cells["awm_4_steps|metaworld:reach,push|2|32px|seed0|2"]
+    assert cell["trained_as"] == "awm" and cell["eval_flags"] == ["--policy.n_action_steps=4"]
+    assert cell["train_s"] == cells["awm|metaworld:reach,push|2|32px|seed0|2"]["train_s"]
+
+
+def test_results_without_the_newer_row_fields_still_match_their_definition(tmp_path):
+    runner(tmp_path, FakeCLIs()).run()
+    path = tmp_path / "results" / "tiny.json"
+    results = json.loads(path.read_text())
+    assert all(set(row) == {"name", "policy", "flags"} for row in results["experiment"]["rows"])
+    again = FakeCLIs()
+    runner(tmp_path, again).run()
+    assert again.calls == []
 
 
 def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path):

@@ -178,22 +178,26 @@ class ExperimentRunner:
         )
         for row, dataset, seed, budgets in todo:
             data_root = self.dataset_root(dataset)
-            run_dir = self.work_dir / "runs" / row.name / _slug(dataset.key) / f"seed{seed}"
-            train = self.train(row, dataset, data_root, seed, run_dir / "train")
+            run_dir = self.run_dir(row, dataset, seed)
+            trained = self.experiment.row(row.trained_as) if row.trained_as else row
+            train_dir = self.run_dir(trained, dataset, seed) / "train"
+            train = self.train(trained, dataset, data_root, seed, train_dir)
             for budget in budgets:
-                checkpoint = run_dir / "train" / "checkpoints" / f"{budget:06d}" / "pretrained_model"
+                checkpoint = train_dir / "checkpoints" / f"{budget:06d}" / "pretrained_model"
                 self.log(f"== eval {row.name} {dataset.suite_spec} seed {seed} at {budget} steps")
                 load_before = os.getloadavg()
                 eval_dir = run_dir / f"eval_{budget}"
                 shutil.rmtree(eval_dir, ignore_errors=True)
                 eval_s = self.execute(
-                    self.eval_command(dataset, checkpoint, eval_dir), run_dir / f"eval_{budget}.log"
+                    self.eval_command(row, dataset, checkpoint, eval_dir), run_dir / f"eval_{budget}.log"
                 )
                 successes = read_successes(eval_dir / "eval_info.json")
                 self.results["cells"][cell_key(row, dataset, seed, budget)] = {
                     "row": row.name,
                     "policy": row.policy,
-                    "flags": list(row.flags),
+                    "flags": list(trained.flags),
+                    "trained_as": row.trained_as,
+                    "eval_flags": list(row.eval_flags),
                     "dataset": dataset.key,
                     "seed": seed,
                     "budget": budget,
@@ -282,7 +286,10 @@ class ExperimentRunner:
             f"--seed={seed}",
         ]
 
-    def eval_command(self, dataset: Dataset, checkpoint: Path, eval_dir: Path) -> list[str]:
+    def run_dir(self, row: Row, dataset: Dataset, seed: int) -> Path:
+        return self.work_dir / "runs" / row.name / _slug(dataset.key) / f"seed{seed}"
+
+    def eval_command(self, row: Row, dataset: Dataset, checkpoint: Path, eval_dir: Path) -> list[str]:
         e = self.experiment
         suite, _, tasks = dataset.suite_spec.partition(":")
         if suite not in ENV_TYPES:
@@ -302,6 +309,7 @@ class ExperimentRunner:
             "--eval.use_async_envs=false",
             f"--seed={FIRST_SCENE_SEED}",
             f"--output_dir={eval_dir}",
+            *row.eval_flags,
         ]
         return command + ([f"--env.task={tasks}"] if tasks else [])
 

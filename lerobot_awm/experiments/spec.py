@@ -26,6 +26,20 @@ class Row:
     name: str
     policy: str
     flags: tuple[str, ...] = ()
+    # Inference-time settings (e.g. `--policy.n_action_steps=4`) cost no training: such a row names an earlier
+    # row in `trained_as` and evaluates that row's checkpoints with `eval_flags` added to lerobot-eval.
+    eval_flags: tuple[str, ...] = ()
+    trained_as: str | None = None
+
+    def to_json(self) -> dict:
+        """The row as written in results files; fields at their defaults are left out, so that results
+        recorded before those fields existed still match their definition."""
+        out = {"name": self.name, "policy": self.policy, "flags": list(self.flags)}
+        if self.eval_flags:
+            out["eval_flags"] = list(self.eval_flags)
+        if self.trained_as is not None:
+            out["trained_as"] = self.trained_as
+        return out
 
 
 @dataclass(frozen=True)
@@ -65,7 +79,12 @@ class Experiment:
         return reduce(math.gcd, self.budgets)
 
     def to_json(self) -> dict:
-        return json.loads(json.dumps(asdict(self)))  # tuples as lists, as the results file holds them
+        out = json.loads(json.dumps(asdict(self)))  # tuples as lists, as the results file holds them
+        out["rows"] = [row.to_json() for row in self.rows]
+        return out
+
+    def row(self, name: str) -> Row:
+        return next(row for row in self.rows if row.name == name)
 
 
 def _require(condition: bool, where: str, expected: str, got) -> None:
@@ -103,9 +122,9 @@ def load_experiment(path: str | Path) -> Experiment:
         _require(
             isinstance(row, dict)
             and {"name", "policy"} <= set(row)
-            and set(row) <= {"name", "policy", "flags"},
+            and set(row) <= {"name", "policy", "flags", "eval_flags", "trained_as"},
             f"rows[{i}]",
-            'an object with "name", "policy" and optional "flags"',
+            'an object with "name", "policy" and optional "flags", "eval_flags", "trained_as"',
             row,
         )
         _require(
@@ -114,14 +133,38 @@ def load_experiment(path: str | Path) -> Experiment:
             "letters, digits, '_', '-' or '.'",
             row["name"],
         )
-        flags = row.get("flags", [])
-        _require(
-            isinstance(flags, list) and all(isinstance(f, str) and f.startswith("--") for f in flags),
-            f"rows[{i}].flags",
-            'a list of "--name=value" strings',
-            flags,
+        for key in ("flags", "eval_flags"):
+            flags = row.get(key, [])
+            _require(
+                isinstance(flags, list) and all(isinstance(f, str) and f.startswith("--") for f in flags),
+                f"rows[{i}].{key}",
+                'a list of "--name=value" strings',
+                flags,
+            )
+        trained_as = row.get("trained_as")
+        if trained_as is not None:
+            sources = {earlier.name: earlier for earlier in rows}
+            _require(
+                trained_as in sources and sources[trained_as].trained_as is None,
+                f"rows[{i}].trained_as",
+                f"the name of an earlier row that trains its own runs (one of {sorted(sources)})",
+                trained_as,
+            )
+            _require(
+                not row.get("flags") and row["policy"] == sources[trained_as].policy,
+                f"rows[{i}]",
+                f'no "flags" and the policy of row {trained_as!r} (it evaluates that row\'s checkpoints)',
+                row,
+            )
+        rows.append(
+            Row(
+                row["name"],
+                str(row["policy"]),
+                tuple(row.get("flags", [])),
+                tuple(row.get("eval_flags", [])),
+                trained_as,
+            )
         )
-        rows.append(Row(row["name"], str(row["policy"]), tuple(flags)))
     names = [row.name for row in rows]
     _require(len(set(names)) == len(names), "rows[].name", "distinct names", names)
 
