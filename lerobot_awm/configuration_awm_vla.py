@@ -63,6 +63,8 @@ class AWMVLAConfig(PreTrainedConfig):
             tokens; with alignment off they stay unsupervised (as in GR00T N1.5), and 0 removes them.
         alignment_layer (int): Future-token activations are read after this many DiT blocks (FLARE: 6 of 8).
         dropout (float): Dropout in attention and MLP layers.
+        image_shift (int): Random-shift augmentation in training: frames padded by this many border pixels
+            and cropped back at a random offset, per image (DrQ); 0 = off. Never applied at inference.
         num_inference_steps (int): Euler steps from noise to actions at inference.
         time_sampling_alpha (float): Alpha of the Beta distribution flow-matching times are drawn from.
         time_sampling_beta (float): Beta of that distribution.
@@ -135,6 +137,7 @@ class AWMVLAConfig(PreTrainedConfig):
     num_future_tokens: int = 32  # Learnable future tokens M in the DiT sequence (0: none, policy-only)
     alignment_layer: int = 6  # Future-token activations are read after this many DiT blocks
     dropout: float = 0.0  # Dropout in attention and MLP layers
+    image_shift: int = 0  # Training-only random shift of frames by up to this many pixels (DrQ); 0 = off
 
     # Flow matching
     num_inference_steps: int = 4  # Euler steps from noise to actions at inference
@@ -238,6 +241,7 @@ class AWMVLAConfig(PreTrainedConfig):
             f"in [1, dit_layers={self.dit_layers}]",
         )
         require(0.0 <= self.dropout < 1.0, "dropout", "in [0, 1)")
+        require(self.image_shift >= 0, "image_shift", "a non-negative number of pixels")
         require(self.num_inference_steps >= 1, "num_inference_steps", "a positive integer")
         require(self.time_sampling_alpha > 0, "time_sampling_alpha", "positive")
         require(self.time_sampling_beta > 0, "time_sampling_beta", "positive")

@@ -16,6 +16,7 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from .alignment import ema_update
+from .augmentation import RandomShift
 from .configuration_awm_vla import AWMVLAConfig
 from .dit import FlowMatchingDiT
 from .inputs import Frames, Observation, read_actions, read_objects, read_observation
@@ -106,6 +107,8 @@ class AWMVLAModel(nn.Module):
             alignment_layer=config.alignment_layer,
             **width,
         )
+        # No parameters, so it leaves the initial weights (and old checkpoints' keys) as they were.
+        self.image_shift = RandomShift(config.image_shift)
         self.flow_matching = FlowMatchingObjective(config)
         self.global_alignment = GlobalAlignmentObjective(config) if config.global_alignment else None
         # EMA target g: starts as a copy of the online encoder, never receives gradients.
@@ -172,7 +175,8 @@ class AWMVLAModel(nn.Module):
             )
         observation = read_observation(batch, cfg, need_future=cfg.uses_future_frames)
         language = self._language(observation)
-        context = self.vl_encoder(observation.current.images, *language)  # (B, Q, D)
+        shifted = self.image_shift.shift_cameras(observation.current.images)
+        context = self.vl_encoder(shifted, *language)  # (B, Q, D)
         targets = None if action_free else read_actions(batch, cfg, observation.batch_size)
         shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
         noised = self.flow_matching.noise(targets, shape, observation.state.device)

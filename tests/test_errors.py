@@ -76,6 +76,7 @@ def test_wrong_noise_shape_is_reported(policy):
         ({"n_obs_steps": 2}, "n_obs_steps"),
         ({"future_offset": 0}, "future_offset"),
         ({"image_resize_shape": (8, 8)}, "image_resize_shape"),
+        ({"image_shift": -2}, "image_shift"),
     ],
 )
 def test_invalid_config_values_name_the_field(overrides, field):
