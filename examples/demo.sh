@@ -43,7 +43,7 @@ chunks = json.load(open(sys.argv[1]))["chunks"]
 for chunk in chunks[:4]:
     print(f"step {chunk['step']:3d}: {chunk['rationale']['sentence']}")
 PYEOF
-echo "drawn rationales: $OUT/explain/rationale_000.png"
+echo "drawn rationales: $OUT/explain/rationale_000.png (first four chunks), rationale_000.gif (every chunk)"
 
 echo "== 6/6 the world model against the real future of held-out expert episodes"
 if [ ! -f "$HELDOUT/meta/info.json" ]; then

@@ -30,11 +30,11 @@ from lerobot.policies.factory import make_pre_post_processors
 
 from .configuration_awm_vla import camera_name
 from .envs.suites import parse_suite_spec
-from .files import write_json_atomically
+from .files import write_images_atomically, write_json_atomically
 from .inputs import TASK
 from .metrics import motion_metrics
 from .modeling_awm_vla import AWMVLAPolicy
-from .rationale import draw_rationale
+from .rationale import box_centers, draw_rationale
 
 
 def _policy_batch(obs: dict, instruction: str, preprocessor) -> dict:
@@ -110,7 +110,7 @@ def explain(
         env = suite.make_env(task, **kwargs)
         obs, _ = env.reset(seed=seed + episode)
         policy.reset()
-        records, frames, poses, success, step = [], [], [], False, 0
+        records, frames, poses, boxes, success, step = [], [], [], [], False, 0
         done = False
         while not done:
             batch = _policy_batch(obs, env.task_description, preprocessor)
@@ -121,16 +121,20 @@ def explain(
                 rationale = policy.last_rationale[0]
                 records.append({"step": step, "rationale": rationale})
                 if cameras:
-                    frames.append(draw_rationale(obs["pixels"][cameras[0]], rationale, cameras[0]))
+                    frames.append(obs["pixels"][cameras[0]].copy())
                 if draws:
                     faithfulness += _perturbation_faithfulness(policy, batch, perturbation, draws, generator)
             poses.append((obs["objects.pose"][:, :3].copy(), obs["objects.present"].copy()))
+            if cameras:
+                boxes.append(obs[f"objects.box.{cameras[0]}"].copy())
             action = postprocessor(action)[0].numpy()
             obs, _, terminated, truncated, info = env.step(action)
             success |= bool(info.get("is_success", False))
             done = terminated or truncated
             step += 1
         poses.append((obs["objects.pose"][:, :3].copy(), obs["objects.present"].copy()))
+        if cameras:
+            boxes.append(obs[f"objects.box.{cameras[0]}"].copy())
         env.close()
         successes.append(success)
 
@@ -153,10 +157,18 @@ def explain(
             out / f"rationales_{episode:03d}.json", {"task": task, "success": success, "chunks": records}
         )
         if frames:
-            from PIL import Image
-
-            strip = np.concatenate(frames[:8], axis=1)
-            Image.fromarray(strip).save(out / f"rationale_{episode:03d}.png")
+            panels = [
+                draw_rationale(
+                    frame,
+                    record["rationale"],
+                    cameras[0],
+                    step=record["step"],
+                    horizon=horizon,
+                    real_future_centers=real_centers(boxes, poses, record["step"] + horizon),
+                )
+                for frame, record in zip(frames, records, strict=True)
+            ]
+            save_pictures(panels, out / f"rationale_{episode:03d}")
 
     arrays = {name: np.stack(values) for name, values in scored.items()}  # (chunks, K, ...)
     motion = motion_metrics(
@@ -180,6 +192,22 @@ def explain(
     }
     write_json_atomically(out / "metrics.json", metrics)
     return metrics
+
+
+def real_centers(boxes: list[np.ndarray], poses: list[tuple], step: int) -> np.ndarray:
+    """(K, 2) box centres at `step` (the last step if the episode ended before), NaN for empty slots."""
+    step = min(step, len(boxes) - 1)
+    centers = box_centers(boxes[step])
+    centers[poses[step][1] < 0.5] = np.nan
+    return centers
+
+
+def save_pictures(panels: list[np.ndarray], stem: Path) -> None:
+    """`stem`.png: the first four chunks side by side; `stem`.gif: every chunk, 0.8 s each."""
+    height = max(panel.shape[0] for panel in panels)
+    padded = [np.pad(p, ((0, height - p.shape[0]), (0, 0), (0, 0))) for p in panels]
+    write_images_atomically(stem.with_suffix(".png"), [np.concatenate(padded[:4], axis=1)])
+    write_images_atomically(stem.with_suffix(".gif"), padded)
 
 
 def main() -> None:

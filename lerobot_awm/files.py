@@ -19,3 +19,21 @@ def write_text_atomically(path: Path, text: str) -> str:
 def write_json_atomically(path: Path, data) -> str:
     """`data` as indented JSON, written with `write_text_atomically`; returns the text."""
     return write_text_atomically(path, json.dumps(data, indent=1))
+
+
+def write_images_atomically(path: Path, frames: list, frame_ms: int = 800) -> None:
+    """(H, W, 3) uint8 arrays as one picture (PNG, or any format PIL names by the suffix), or as an animation
+    of `frame_ms` per frame when the suffix is .gif; written to a temporary file and renamed."""
+    from PIL import Image
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images = [Image.fromarray(frame) for frame in frames]
+    fmt = Image.registered_extensions()[path.suffix.lower()]
+    extra = {}
+    if fmt == "GIF":
+        extra = {"save_all": True, "append_images": images[1:], "duration": frame_ms, "loop": 0}
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as handle:
+        images[0].save(handle, fmt, **extra)
+    tmp.replace(path)

@@ -106,28 +106,89 @@ class RationaleLog:
             write_json_atomically(path, record)
 
 
-def draw_rationale(frame: np.ndarray, rationale: dict, camera: str) -> np.ndarray:
-    """Draw each moving object's predicted motion as an arrow, and the sentence, on an (H, W, 3) uint8
-    frame."""
-    from PIL import Image, ImageDraw
+PANEL_MIN_SIZE = 256  # px: frames are upscaled to at least this, so labels and arrows stay readable
+PREDICTED, REAL, LABEL = (255, 50, 50), (60, 230, 90), (255, 235, 60)  # arrow, real-future dot, names
 
-    image = Image.fromarray(frame).convert("RGB")
-    draw = ImageDraw.Draw(image)
+
+def box_centers(boxes: np.ndarray) -> np.ndarray:
+    """(K, 4) boxes [x0, y0, x1, y1] as fractions of the image -> (K, 2) centres."""
+    boxes = np.asarray(boxes, dtype=np.float32)
+    return np.stack([(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2], axis=-1)
+
+
+def draw_rationale(
+    frame: np.ndarray,
+    rationale: dict,
+    camera: str,
+    *,
+    step: int | None = None,
+    horizon: int | None = None,
+    real_future_centers: np.ndarray | None = None,
+) -> np.ndarray:
+    """One chunk's rationale as a picture: the (H, W, 3) uint8 frame upscaled to >= 256 px with an arrow from
+    each moving object's current to its predicted position, a dot where it really was `horizon` steps later
+    (`real_future_centers`, (K, 2) fractions; NaN where the slot held no object), the names, and below the
+    frame the whole sentence, the step and a legend. Returns an (H', W', 3) uint8 image."""
+    from PIL import Image, ImageDraw, ImageFont
+
     h, w = frame.shape[:2]
+    scale = max(1, -(-PANEL_MIN_SIZE // min(h, w)))  # ceil
+    width, height = w * scale, h * scale
+    font = ImageFont.load_default(size=max(11, width // 22))
+    line_height = font.size + 4
+    words = f"step {step}: {rationale['sentence']}" if step is not None else rationale["sentence"]
+    caption = _wrap(words, font, width - 8)
+    legend = [("predicted motion" + (f" over {horizon} steps" if horizon else ""), PREDICTED)]
+    if real_future_centers is not None:
+        legend.append(("where it really was" + (f" {horizon} steps later" if horizon else ""), REAL))
+    band = line_height * (len(caption) + len(legend)) + 6
+    image = Image.new("RGB", (width, height + band), (20, 20, 20))
+    image.paste(Image.fromarray(frame).convert("RGB").resize((width, height), Image.Resampling.BICUBIC))
+    draw = ImageDraw.Draw(image)
+    line = max(2, width // 96)
     for obj in rationale["objects"]:
         if not obj["moves"] or camera not in obj["box_center_now"]:
             continue
         (x0, y0), (x1, y1) = obj["box_center_now"][camera], obj["box_center_future"][camera]
-        start, end = (x0 * w, y0 * h), (x1 * w, y1 * h)
-        draw.line([start, end], fill=(255, 40, 40), width=max(1, w // 64))
-        angle = np.arctan2(end[1] - start[1], end[0] - start[0])
-        size = max(3, w // 16)
-        for side in (-0.5, 0.5):
-            draw.line(
-                [end, (end[0] - size * np.cos(angle + side), end[1] - size * np.sin(angle + side))],
-                fill=(255, 40, 40),
-                width=max(1, w // 64),
+        start, end = (x0 * width, y0 * height), (x1 * width, y1 * height)
+        _arrow(draw, start, end, PREDICTED, line, size=max(6, width // 24))
+        if real_future_centers is not None and np.isfinite(real_future_centers[obj["slot"]]).all():
+            rx, ry = real_future_centers[obj["slot"]]
+            radius = max(3, width // 64)
+            draw.ellipse(
+                [rx * width - radius, ry * height - radius, rx * width + radius, ry * height + radius],
+                fill=REAL,
+                outline=(0, 0, 0),
             )
-        draw.text((end[0] + 2, end[1] + 2), obj["name"], fill=(255, 255, 0))
-    draw.text((2, h - 12), rationale["sentence"], fill=(255, 255, 255))
+        label_x = min(start[0] + line + 2, width - font.getlength(obj["name"]) - 2)  # never clipped
+        label_y = min(start[1] + line + 2, height - line_height)
+        draw.text((max(2, label_x), max(2, label_y)), obj["name"], fill=LABEL, font=font)
+    y = height + 3
+    for text in caption:
+        draw.text((4, y), text, fill=(255, 255, 255), font=font)
+        y += line_height
+    for text, colour in legend:
+        draw.rectangle([4, y + 3, 4 + line_height - 6, y + line_height - 3], fill=colour)
+        draw.text((line_height + 2, y), text, fill=(200, 200, 200), font=font)
+        y += line_height
     return np.asarray(image)
+
+
+def _arrow(draw, start, end, colour, width: int, size: int) -> None:
+    draw.line([start, end], fill=colour, width=width)
+    angle = np.arctan2(end[1] - start[1], end[0] - start[0])
+    for side in (-0.5, 0.5):
+        tip = (end[0] - size * np.cos(angle + side), end[1] - size * np.sin(angle + side))
+        draw.line([end, tip], fill=colour, width=width)
+
+
+def _wrap(text: str, font, max_width: int) -> list[str]:
+    """Greedy word wrap to `max_width` pixels: the whole sentence is shown, never cut."""
+    lines: list[str] = []
+    for word in text.split():
+        candidate = f"{lines[-1]} {word}" if lines else word
+        if lines and font.getlength(candidate) <= max_width:
+            lines[-1] = candidate
+        else:
+            lines.append(word)
+    return lines or [""]

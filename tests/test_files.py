@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 
 from lerobot_awm.files import write_json_atomically
@@ -15,3 +16,17 @@ def test_reports_are_replaced_whole_and_a_failed_write_keeps_the_old_one(tmp_pat
         write_json_atomically(path, {"success_rate": object()})  # not JSON: fails before anything is written
     assert json.loads(path.read_text()) == {"success_rate": 0.7}
     assert sorted(p.name for p in path.parent.iterdir()) == ["metrics.json"]
+
+
+def test_images_are_written_whole_as_a_picture_or_an_animation(tmp_path):
+    from PIL import Image
+
+    from lerobot_awm.explain import save_pictures
+
+    panels = [np.full((40 + i, 30, 3), 60 * i, dtype=np.uint8) for i in range(5)]  # heights differ
+    save_pictures(panels, tmp_path / "rationale_000")
+    with Image.open(tmp_path / "rationale_000.png") as sheet:
+        assert sheet.size == (4 * 30, 44)  # the first four chunks side by side, padded to one height
+    with Image.open(tmp_path / "rationale_000.gif") as animation:
+        assert animation.n_frames == 5 and animation.size == (30, 44)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rationale_000.gif", "rationale_000.png"]

@@ -169,7 +169,7 @@ def test_decoded_rationale_says_which_object_moves_where():
     assert not rationale["objects"][2]["moves"]
     frame = np.zeros((64, 64, 3), dtype=np.uint8)
     drawn = draw_rationale(frame, rationale, "image")
-    assert drawn.shape == frame.shape and drawn.any()
+    assert drawn.shape[1] == 256 and drawn.shape[0] > 256 and drawn[:256].any()  # upscaled, caption below
     same_class = readouts([[0.0, 0.0, 0.1], [0.1, 0.0, 0.0], [0.3, 0.2, 0.0]], [1, 1, 2],
                           [[[0.2, 0.2]], [[0.4, 0.4]], [[0.7, 0.6]]])
     same_class_future = readouts([[0.0, 0.0, 0.1], [0.29, 0.2, 0.0], [0.3, 0.2, 0.0]], [1, 1, 2],
@@ -177,7 +177,29 @@ def test_decoded_rationale_says_which_object_moves_where():
     (confused,) = decode_rationales(same_class, same_class_future, ["image"], move_threshold=0.02)
     assert confused["sentence"] == "the puck moves onto the goal"  # not "onto the puck": same class
     still = decode_rationales(now, now, ["image"], move_threshold=0.02)[0]
-    assert still["sentence"] == "nothing moves" and not draw_rationale(frame, still, "image")[:50].any()
+    assert still["sentence"] == "nothing moves" and not draw_rationale(frame, still, "image")[:256].any()
+
+
+def test_rationale_picture_shows_prediction_real_future_whole_sentence_and_legend():
+    now = readouts([[0.0, 0.0, 0.1], [0.1, 0.0, 0.0]], [0, 1], [[[0.2, 0.2]], [[0.3, 0.3]]])
+    future = readouts([[0.2, 0.1, 0.1], [0.1, 0.0, 0.0]], [0, 1], [[[0.7, 0.7]], [[0.3, 0.3]]])
+    (rationale,) = decode_rationales(now, future, ["image"], move_threshold=0.02)
+    rationale["sentence"] = "the puck moves onto the goal and then a long way further to the right of it"
+    frame = np.zeros((96, 96, 3), dtype=np.uint8)
+    real = np.array([[0.5, 0.1], [0.3, 0.3]])
+    picture = draw_rationale(frame, rationale, "image", step=24, horizon=16, real_future_centers=real)
+    assert picture.shape[1] == 288  # 96 px upscaled 3x: at least 256
+    green = (picture[..., 1] > 200) & (picture[..., 0] < 100)
+    red = (picture[..., 0] > 200) & (picture[..., 1] < 100)
+    row, col = int(0.1 * 288), int(0.5 * 288)
+    assert green[row - 2 : row + 3, col - 2 : col + 3].all()  # the real future position's dot
+    assert red[int(0.45 * 288), int(0.45 * 288)]  # on the arrow from (0.2, 0.2) to (0.7, 0.7)
+    without = draw_rationale(frame, rationale, "image", step=24, horizon=16)
+    assert picture.shape[0] > without.shape[0]  # the legend gains a line for the real position
+    empty = draw_rationale(frame, rationale, "image", real_future_centers=np.full((2, 2), np.nan))
+    assert not ((empty[..., 1] > 200) & (empty[..., 0] < 100))[:288].any()  # no dot for an empty slot
+    short = dict(rationale, sentence="nothing")
+    assert draw_rationale(frame, short, "image").shape[0] < without.shape[0]  # the long sentence wraps
 
 
 def test_rationales_never_speak_of_slots_read_as_empty():
