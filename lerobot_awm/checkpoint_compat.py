@@ -77,6 +77,7 @@ ADDED_FIELDS: dict[str, str] = {
     "rationales": "only read with object alignment",
     "rationale_dir": "None: no rationale files, as before",
     "rationale_move_threshold": "only read with rationales",
+    "image_shift": "0: no augmentation, as before; training-only, so inference never reads it",
 }
 
 
@@ -282,6 +283,26 @@ def apply_field_aliases(config) -> None:
                 f"awm_vla config: `{name}` = {value!r}, a field this version removed ({why}); only {kept!r} "
                 "(the behaviour that was kept) can be loaded."
             )
+
+
+def require_hub_files(repo_id: str, filenames: tuple[str, ...], kwargs: dict) -> None:
+    """Fetch (or find in the cache) every file a checkpoint on the hub needs, so that a missing one is
+    reported by repository and file name rather than by huggingface_hub's generic cache message."""
+    from huggingface_hub import hf_hub_download
+
+    for filename in filenames:
+        try:
+            hf_hub_download(
+                repo_id=repo_id, filename=filename, revision=kwargs.get("revision"),
+                cache_dir=kwargs.get("cache_dir"), token=kwargs.get("token"),
+                local_files_only=kwargs.get("local_files_only", False),
+            )  # fmt: skip
+        except (OSError, ValueError) as error:  # not found, not cached while offline, unreachable
+            raise FileNotFoundError(
+                f"awm_vla checkpoint `{repo_id}`: `{filename}` is missing from the repository or, offline, "
+                f"from the Hugging Face cache ({type(error).__name__}). A checkpoint holds "
+                f"{', '.join(filenames)}."
+            ) from error
 
 
 def checkpoint_config_file(name_or_path, kwargs: dict) -> str | None:

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lerobot_awm.training_plot import parse_training_log
+
 BIN = Path(sys.executable).parent
 TINY_POLICY_FLAGS = [
     "--policy.hidden_dim=32", "--policy.num_heads=2", "--policy.cnn_channels=[8,16]",
@@ -85,12 +87,15 @@ print(type(cfg).__name__, cls.__name__, cls.__module__, pre.name, post.name)
 def test_lerobot_train_then_lerobot_eval_end_to_end(tmp_path):
     dataset_root = make_pusht_like_dataset(tmp_path / "data")
     out_dir = tmp_path / "train"
-    run_cli([
+    trained = run_cli([
         BIN / "lerobot-train", "--policy.type=awm_vla", "--policy.device=cpu", "--policy.push_to_hub=false",
         "--dataset.repo_id=local/tiny_pusht", f"--dataset.root={dataset_root}", f"--output_dir={out_dir}",
         "--steps=3", "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1",
         "--wandb.enable=false", *TINY_POLICY_FLAGS,
     ], cwd=tmp_path)
+    logged = parse_training_log(trained.stdout + trained.stderr)  # every sub-loss and weight, as numbers
+    for name in ("loss", "loss_fm", "loss_align", "weight_fm", "weight_align", "align_cosine"):
+        assert [step for step, _ in logged[name]] == [1, 2, 3], name
     checkpoint = out_dir / "checkpoints" / "last" / "pretrained_model"
     files = sorted(p.name for p in checkpoint.iterdir())
     assert {

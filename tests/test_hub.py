@@ -1,0 +1,159 @@
+"""Hub round trip through LeRobot's own code, offline: push with `lerobot-train --policy.push_to_hub=true`,
+pull by repo id from the Hugging Face cache.
+
+Only the network calls are replaced (in the `lerobot-train` subprocess this file starts as a script):
+`HfApi.create_repo`, `HfApi.upload_folder` (which copies what would be uploaded into a local folder) and
+`RepoCard.validate` (the hub's card check). Everything else is LeRobot's and huggingface_hub's own code.
+"""
+
+import fnmatch
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+HERE = str(Path(__file__).resolve())
+CAPTURE_ENV = "AWM_TEST_HUB_CAPTURE"
+REPO_ID = "awm-tests/tiny-awm-vla"
+PROCESSOR_FILES = {"policy_preprocessor.json", "policy_postprocessor.json"}
+
+
+def install_fake_hub(capture: Path) -> None:
+    """HfApi's repo creation and upload write into `capture/<repo_id>/` instead of the network."""
+    from huggingface_hub import HfApi, RepoCard, RepoUrl
+    from huggingface_hub.hf_api import CommitInfo
+
+    def create_repo(self, repo_id, **kwargs):
+        return RepoUrl(f"https://huggingface.co/{repo_id}")
+
+    def upload_folder(self, *, repo_id, folder_path, allow_patterns=None, ignore_patterns=None, **kwargs):
+        target = capture / repo_id
+        for path in Path(folder_path).rglob("*"):
+            name = str(path.relative_to(folder_path))
+            allowed = allow_patterns is None or any(fnmatch.fnmatch(name, p) for p in allow_patterns)
+            ignored = any(fnmatch.fnmatch(name, p) for p in ignore_patterns or [])
+            if path.is_file() and allowed and not ignored:
+                (target / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(path, target / name)
+        return CommitInfo(f"https://huggingface.co/{repo_id}/commit/{'0' * 40}", "upload", "", "0" * 40)
+
+    HfApi.create_repo = create_repo
+    HfApi.upload_folder = upload_folder
+    RepoCard.validate = lambda self, repo_type=None: None
+
+
+def cache_as_downloaded(folder: Path, cache: Path, repo_id: str) -> Path:
+    """Lay `folder` out as huggingface_hub caches a download of `repo_id` (refs/main -> snapshot)."""
+    revision = "1" * 40
+    repo = cache / f"models--{repo_id.replace('/', '--')}"
+    shutil.copytree(folder, repo / "snapshots" / revision)
+    (repo / "refs").mkdir(parents=True)
+    (repo / "refs" / "main").write_text(revision)
+    return repo / "snapshots" / revision
+
+
+@pytest.fixture(scope="module")
+def pushed(tmp_path_factory):
+    """A 3-step training run that pushes to REPO_ID; returns (what was uploaded, local checkpoint)."""
+    from test_cli import TINY_POLICY_FLAGS, make_pusht_like_dataset, run_cli
+
+    tmp = tmp_path_factory.mktemp("hub")
+    dataset_root = make_pusht_like_dataset(tmp / "data")
+    capture = tmp / "uploaded"
+    os.environ[CAPTURE_ENV] = str(capture)
+    try:
+        run_cli([
+            sys.executable, HERE, "--lerobot-train", "--policy.type=awm_vla", "--policy.device=cpu",
+            "--policy.push_to_hub=true", f"--policy.repo_id={REPO_ID}",
+            "--dataset.repo_id=local/tiny_pusht", f"--dataset.root={dataset_root}",
+            f"--output_dir={tmp / 'train'}", "--steps=3", "--batch_size=4", "--num_workers=0",
+            "--save_freq=3", "--log_freq=1", "--wandb.enable=false", *TINY_POLICY_FLAGS,
+        ], cwd=tmp)  # fmt: skip
+    finally:
+        del os.environ[CAPTURE_ENV]
+    return capture / REPO_ID, tmp / "train" / "checkpoints" / "last" / "pretrained_model"
+
+
+def test_push_uploads_weights_config_processors_train_config_and_a_card(pushed):
+    uploaded, _ = pushed
+    files = {p.name for p in uploaded.iterdir()}
+    assert {"config.json", "model.safetensors", "train_config.json", "README.md"} | PROCESSOR_FILES <= files
+    assert json.loads((uploaded / "config.json").read_text())["type"] == "awm_vla"
+    card = (uploaded / "README.md").read_text()
+    assert "pip install lerobot_policy_awm_vla" in card  # how to install the plugin
+    assert "local/tiny_pusht" in card and "awm_vla" in card  # what it was trained on, and as what
+    train_config = json.loads((uploaded / "train_config.json").read_text())
+    assert train_config["steps"] == 3 and train_config["dataset"]["repo_id"] == "local/tiny_pusht"
+
+
+def test_a_pulled_checkpoint_acts_like_the_local_one(pushed, tmp_path, monkeypatch):
+    from huggingface_hub import constants
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_awm import AWMVLAPolicy
+
+    uploaded, local = pushed
+    cache = tmp_path / "hub-cache"
+    cache_as_downloaded(uploaded, cache, REPO_ID)
+    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(cache))
+    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
+    actions = []
+    for source in (local, REPO_ID):
+        policy = AWMVLAPolicy.from_pretrained(source)
+        preprocessor, _ = make_pre_post_processors(policy.config, pretrained_path=str(source))
+        generator = torch.Generator().manual_seed(1)  # one observation of the pusht-like dataset's shape
+        batch = {
+            "observation.image": torch.rand(1, 3, 96, 96, generator=generator),
+            "observation.state": torch.rand(1, 2, generator=generator) * 512,
+            "task": ["push the T onto the target"],
+        }
+        torch.manual_seed(0)
+        actions.append(policy.predict_action_chunk(preprocessor(batch)))
+    assert torch.equal(actions[0], actions[1])
+
+
+def test_lerobot_eval_runs_a_checkpoint_by_repo_id(pushed, tmp_path):
+    from test_cli import run_cli
+
+    uploaded, _ = pushed
+    cache = tmp_path / "hub-cache"
+    cache_as_downloaded(uploaded, cache, REPO_ID)
+    os.environ["HF_HUB_CACHE"] = str(cache)
+    try:
+        run_cli([
+            Path(sys.executable).parent / "lerobot-eval", f"--policy.path={REPO_ID}", "--policy.device=cpu",
+            "--env.type=pusht", "--env.observation_height=96", "--env.observation_width=96",
+            "--env.episode_length=8", "--eval.n_episodes=1", "--eval.batch_size=1",
+            "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}",
+        ], cwd=tmp_path)  # fmt: skip
+    finally:
+        del os.environ["HF_HUB_CACHE"]
+    assert json.loads((tmp_path / "eval" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+
+
+def test_a_file_missing_from_the_cached_repo_is_named(pushed, tmp_path, monkeypatch):
+    from huggingface_hub import constants
+
+    from lerobot_awm import AWMVLAPolicy
+
+    uploaded, _ = pushed
+    snapshot = cache_as_downloaded(uploaded, tmp_path / "hub-cache", REPO_ID)
+    (snapshot / "model.safetensors").unlink()
+    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hub-cache"))
+    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
+    with pytest.raises(FileNotFoundError, match=rf"{REPO_ID}.*model\.safetensors"):
+        AWMVLAPolicy.from_pretrained(REPO_ID)
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] != ["--lerobot-train"]:
+        raise SystemExit(f"usage: {sys.argv[0]} --lerobot-train <lerobot-train args>")
+    install_fake_hub(Path(os.environ[CAPTURE_ENV]))
+    from lerobot.scripts.lerobot_train import main
+
+    sys.argv = ["lerobot-train", *sys.argv[2:]]
+    main()
