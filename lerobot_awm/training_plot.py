@@ -2,7 +2,8 @@
 
 LeRobot prints one line per `--log_freq` steps (`step:200 ... loss:3.2 ... loss_fm:0.21 weight_fm:1.00 ...`);
 this reads those lines from a saved log (the experiment runner keeps one as `train.log` beside every run;
-`lerobot-train ... 2>&1 | tee train.log` keeps one by hand) and draws one panel per group. Usage:
+`lerobot-train ... 2>&1 | tee train.log` keeps one by hand), or the history of a wandb run file
+(`--wandb.enable=true --wandb.mode=offline`), and draws one panel per group. Usage:
 
     python -m lerobot_awm.training_plot outputs/experiments/NAME/runs/ROW/DATA/seed0/train.log [--out x.png]
 """
@@ -17,12 +18,15 @@ from .files import write_images_atomically
 
 LOG_LINE = re.compile(r"\bstep:(\d+)\b(.*)")
 FIELD = re.compile(r"(?<!\S)([\w/]+):(-?\d+(?:\.\d*)?(?:e[-+]?\d+)?)(?=\s|$)")
-COUNTERS = {"smpl", "ep", "epch", "smp/s"}  # LeRobot's progress counters: not curves worth drawing
+# LeRobot's progress counters (console names, then wandb's): not curves worth drawing.
+COUNTERS = {"smpl", "ep", "epch", "smp/s", "samples", "episodes", "epochs", "samples_per_s"}
 PANELS = {  # title -> which logged names go in it
     "losses": lambda name: name == "loss" or name.startswith("loss_"),
     "loss weights": lambda name: name.startswith("weight_"),
     "alignment monitors": lambda name: any(w in name for w in ("cosine", "spread", "valid_fraction")),
-    "optimisation": lambda name: name in {"lr", "grdn", "updt_s", "data_s"},
+    "optimisation": lambda name: (
+        name in {"lr", "grdn", "updt_s", "data_s", "grad_norm", "update_s", "dataloading_s"}
+    ),
 }
 
 
@@ -37,6 +41,37 @@ def parse_training_log(text: str) -> dict[str, list[tuple[int, float]]]:
         for name, value in FIELD.findall(match.group(2)):
             if name not in COUNTERS:
                 series.setdefault(name, []).append((step, float(value)))
+    return series
+
+
+def read_wandb_run(path: Path) -> dict[str, list[tuple[int, float]]]:
+    """The training history of a wandb run file (`--wandb.mode=offline` writes
+    `<output_dir>/wandb/offline-run-*/run-*.wandb`): every numeric `train/*` value -> [(step, value), ...]."""
+    import json
+
+    from wandb.proto import wandb_internal_pb2
+    from wandb.sdk.internal import datastore
+
+    store = datastore.DataStore()
+    store.open_for_scan(str(path))
+    series: dict[str, list[tuple[int, float]]] = {}
+    while (data := store.scan_data()) is not None:
+        record = wandb_internal_pb2.Record()
+        record.ParseFromString(data)
+        if record.WhichOneof("record_type") != "history":
+            continue
+        row = {
+            item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in record.history.item
+        }
+        step = row.get("train/steps", row.get("_step"))
+        for key, value in row.items():
+            name = key.removeprefix("train/")
+            if (
+                key.startswith("train/")
+                and name not in COUNTERS | {"steps"}
+                and isinstance(value, int | float)
+            ):
+                series.setdefault(name, []).append((int(step), float(value)))
     return series
 
 
@@ -77,12 +112,15 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("log", type=Path, help="a saved lerobot-train output")
+    parser.add_argument("log", type=Path, help="a saved lerobot-train output, or a wandb run file (.wandb)")
     parser.add_argument("--out", type=Path, default=None, help="PNG to write (default: beside the log)")
     args = parser.parse_args(argv)
     if not args.log.is_file():
         parser.error(f"log: {args.log} is not a file")
-    series = parse_training_log(args.log.read_text(errors="replace"))
+    if args.log.suffix == ".wandb":
+        series = read_wandb_run(args.log)
+    else:
+        series = parse_training_log(args.log.read_text(errors="replace"))
     out = plot_training_log(series, args.out or args.log.with_suffix(".png"), title=str(args.log))
     print(f"{out}: {', '.join(sorted(series))}")
 
