@@ -174,6 +174,20 @@ def test_results_without_the_newer_row_fields_still_match_their_definition(tmp_p
     assert again.calls == []
 
 
+def test_a_run_limited_to_some_rows_runs_those_first_and_leaves_the_rest(tmp_path):
+    fake = FakeCLIs()
+    runner(tmp_path, fake).run(["act"])
+    trains = [c for c in fake.calls if c[0].endswith("lerobot-train")]
+    assert len(trains) == 3 and all("--policy.type=act" in c for c in trains)
+    cells = json.loads((tmp_path / "results" / "tiny.json").read_text())["cells"]
+    assert {c["row"] for c in cells.values()} == {"act"}
+    with pytest.raises(ValueError, match=r"\['nope'\] are not rows"):
+        runner(tmp_path, FakeCLIs()).run(["nope"])
+    rest = FakeCLIs()
+    runner(tmp_path, rest).run()
+    assert all("--policy.type=awm_vla" in c for c in rest.calls if c[0].endswith("lerobot-train"))
+
+
 def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path):
     first = runner(tmp_path, FakeCLIs())
     first.run()

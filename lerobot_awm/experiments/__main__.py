@@ -38,6 +38,12 @@ def main(argv: list[str] | None = None) -> None:
         default=Path("outputs/experiments"),
         help="datasets, checkpoints and logs (never committed)",
     )
+    run.add_argument(
+        "--rows",
+        default=None,
+        help="comma-separated row names: run only their missing cells, in this order within each seed "
+        "(to spend a limited time on the rows that matter first; the table shows the rest as incomplete)",
+    )
     report = commands.add_parser("report", help="rewrite the table and chart of a results file")
     report.add_argument("results", type=Path)
     args = parser.parse_args(argv)
@@ -51,7 +57,7 @@ def main(argv: list[str] | None = None) -> None:
             args.work_dir / experiment.name,
             on_save=lambda results: write_report(results, results_path),
         )
-        runner.run()
+        runner.run(args.rows.split(",") if args.rows else None)
         write_report(runner.results, results_path)
         print(results_path.with_suffix(".md").read_text())
     else:

@@ -154,13 +154,20 @@ class ExperimentRunner:
 
     # --- one experiment ------------------------------------------------------------------------------------
 
-    def pending(self) -> list[tuple[Row, Dataset, int, list[int]]]:
+    def pending(self, row_names: list[str] | None = None) -> list[tuple[Row, Dataset, int, list[int]]]:
         """(row, dataset, seed, budgets still missing), seed-major: an interrupted run has every row at the
-        first seeds."""
+        first seeds. `row_names` keeps only those rows, in that order within each seed."""
+        rows = self.experiment.rows
+        if row_names is not None:
+            known = {row.name for row in rows}
+            unknown = [name for name in row_names if name not in known]
+            if unknown:
+                raise ValueError(f"rows: {unknown} are not rows of {self.experiment.name} ({sorted(known)})")
+            rows = tuple(self.experiment.row(name) for name in row_names)
         out = []
         for seed in self.experiment.seeds:
             for dataset in self.experiment.datasets:
-                for row in self.experiment.rows:
+                for row in rows:
                     missing = [
                         b
                         for b in self.experiment.budgets
@@ -170,8 +177,8 @@ class ExperimentRunner:
                         out.append((row, dataset, seed, missing))
         return out
 
-    def run(self) -> dict:
-        todo = self.pending()
+    def run(self, row_names: list[str] | None = None) -> dict:
+        todo = self.pending(row_names)
         self.log(
             f"{self.experiment.name}: {sum(len(b) for *_, b in todo)} cells to run "
             f"({len(self.results['cells'])} already in {self.results_path})"
