@@ -302,6 +302,23 @@ def test_report_command_writes_table_and_chart(tmp_path, capsys):
     assert "| act |" in capsys.readouterr().out
 
 
+def test_readme_blocks_are_regenerated_from_the_results_file(tmp_path):
+    runner(tmp_path, FakeCLIs()).run()
+    results_path = tmp_path / "results" / "tiny.json"
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- results: tiny -->\nold table\n<!-- /results: tiny -->\nafter\n")
+    experiments_main(["readme", str(readme), str(results_path)])
+    text = readme.read_text()
+    assert text.startswith("intro\n<!-- results: tiny -->")
+    assert text.endswith("<!-- /results: tiny -->\nafter\n")
+    assert "old table" not in text and "| act |" in text and "# tiny" not in text
+    experiments_main(["readme", str(readme), str(results_path)])
+    assert readme.read_text() == text  # idempotent
+    readme.write_text("no block here\n")
+    with pytest.raises(ValueError, match="expected one `<!-- results: tiny -->`"):
+        experiments_main(["readme", str(readme), str(results_path)])
+
+
 @pytest.mark.slow
 def test_runner_end_to_end_with_the_real_clis(tmp_path):
     spec = {

@@ -1,4 +1,5 @@
-"""`run` an experiment (resumable; results, table and chart rewritten after every cell) or `report` one."""
+"""`run` an experiment (resumable; results, table and chart rewritten after every cell), `report` one, or
+regenerate a README's `readme` blocks from results files."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 
 from lerobot_awm.files import write_text_atomically
 
-from .report import chart, markdown
+from .report import chart, markdown, readme_section
 from .runner import ExperimentRunner
 from .spec import load_experiment
 
@@ -46,6 +47,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     report = commands.add_parser("report", help="rewrite the table and chart of a results file")
     report.add_argument("results", type=Path)
+    readme = commands.add_parser("readme", help="regenerate a README's results blocks from results files")
+    readme.add_argument("document", type=Path, help="e.g. README.md, with <!-- results: NAME --> blocks")
+    readme.add_argument("results", type=Path, nargs="+")
     args = parser.parse_args(argv)
 
     if args.command == "run":
@@ -60,6 +64,11 @@ def main(argv: list[str] | None = None) -> None:
         runner.run(args.rows.split(",") if args.rows else None)
         write_report(runner.results, results_path)
         print(results_path.with_suffix(".md").read_text())
+    elif args.command == "readme":
+        document = args.document.read_text()
+        for path in args.results:
+            document = readme_section(document, json.loads(path.read_text()), str(path))
+        write_text_atomically(args.document, document)
     else:
         write_report(json.loads(args.results.read_text()), args.results)
         print(args.results.with_suffix(".md").read_text())
