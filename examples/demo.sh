@@ -8,6 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source examples/common.sh
 PY=.venv/bin/python
+took() { echo "   ($1 took $(( SECONDS - $2 )) s)"; }
 HELDOUT="$OUT/heldout_${TASK}_10_${SIZE}px"  # 10 expert episodes from training seeds 1000+ (never trained on)
 
 if [ ! -f "$DATA/meta/info.json" ]; then
@@ -18,11 +19,17 @@ else
     echo "== 1/6 reusing the dataset in $DATA"
 fi
 
-echo "== 2/6 lerobot-train --policy.type=awm_vla ($STEPS steps, batch $BATCH)"
+# About 0.35 s a step at batch 32 and 96 px on 2 cores (benchmarks/bench_data_path.py), plus ~30 s of start-up.
+echo "== 2/6 lerobot-train --policy.type=awm_vla ($STEPS steps, batch $BATCH; ~$(( STEPS * 35 / 100 / 60 + 1 )) min on 2 cores)"
+start=$SECONDS
 train_policy awm_vla "$OUT/train" 0
+took training "$start"
 
-echo "== 3/6 lerobot-eval on $EVAL_EPISODES unseen scenes with held-out phrasings"
+# About 2.5 s an episode (the experiment runner's evaluations of 50 scenes took 100-125 s on an idle machine).
+echo "== 3/6 lerobot-eval on $EVAL_EPISODES unseen scenes with held-out phrasings (~$(( EVAL_EPISODES * 25 / 600 + 1 )) min)"
+start=$SECONDS
 eval_policy "$OUT/train/checkpoints/last/pretrained_model" "$OUT/eval" --policy.rationale_dir="$OUT/eval/rationales"
+took evaluation "$start"
 
 echo "== 4/6 result"
 $PY - "$OUT/eval/eval_info.json" <<'PYEOF'
@@ -52,3 +59,17 @@ if [ ! -f "$HELDOUT/meta/info.json" ]; then
 fi
 $PY -m lerobot_awm.diagnose --policy-path "$OUT/train/checkpoints/last/pretrained_model" \
     --dataset-root "$HELDOUT" --frames 512 --out "$OUT/diagnose.json"
+
+CHECKPOINT="$OUT/train/checkpoints/last/pretrained_model"
+echo
+echo "== summary (the demo took $SECONDS s)"
+$PY - "$OUT/eval/eval_info.json" <<'PYEOF'
+import json, sys
+overall = json.load(open(sys.argv[1]))["overall"]
+print(f"success:     {overall['pc_success']:.1f}% on {overall['n_episodes']} unseen scenes")
+PYEOF
+echo "checkpoint:  $CHECKPOINT  (lerobot-eval --policy.path=$CHECKPOINT ...)"
+echo "rationales:  $OUT/explain/rationale_000.png, $OUT/explain/rationale_000.gif, $OUT/eval/rationales/"
+echo "diagnosis:   $OUT/diagnose.json"
+echo "compare with LeRobot's ACT on the same data, seeds and scenes:"
+echo "  .venv/bin/python -m lerobot_awm.experiments run benchmarks/experiments/button_press_vs_act.json"
