@@ -285,39 +285,31 @@ def apply_field_aliases(config) -> None:
             )
 
 
-def require_hub_files(repo_id: str, filenames: tuple[str, ...], kwargs: dict) -> None:
-    """Fetch (or find in the cache) every file a checkpoint on the hub needs, so that a missing one is
-    reported by repository and file name rather than by huggingface_hub's generic cache message."""
+HUB_CHECKPOINT_FILES = ("config.json", "model.safetensors")
+
+
+def checkpoint_config_file(name_or_path, kwargs: dict) -> str | None:
+    """The checkpoint's config.json on disk: in a local directory (None if absent: LeRobot's loader then
+    reports it), or from the hub or its cache, after every file a hub checkpoint needs has been fetched, so
+    that a missing one is reported by repository and file name rather than by huggingface_hub's generic
+    cache message."""
+    if os.path.isdir(name_or_path):
+        path = os.path.join(name_or_path, "config.json")
+        return path if os.path.isfile(path) else None
     from huggingface_hub import hf_hub_download
 
-    for filename in filenames:
+    paths = {}
+    for filename in HUB_CHECKPOINT_FILES:
         try:
-            hf_hub_download(
-                repo_id=repo_id, filename=filename, revision=kwargs.get("revision"),
+            paths[filename] = hf_hub_download(
+                repo_id=str(name_or_path), filename=filename, revision=kwargs.get("revision"),
                 cache_dir=kwargs.get("cache_dir"), token=kwargs.get("token"),
                 local_files_only=kwargs.get("local_files_only", False),
             )  # fmt: skip
         except (OSError, ValueError) as error:  # not found, not cached while offline, unreachable
             raise FileNotFoundError(
-                f"awm_vla checkpoint `{repo_id}`: `{filename}` is missing from the repository or, offline, "
-                f"from the Hugging Face cache ({type(error).__name__}). A checkpoint holds "
-                f"{', '.join(filenames)}."
+                f"awm_vla checkpoint `{name_or_path}`: `{filename}` is missing from the repository or, "
+                f"offline, from the Hugging Face cache ({type(error).__name__}). A checkpoint holds "
+                f"{', '.join(HUB_CHECKPOINT_FILES)}."
             ) from error
-
-
-def checkpoint_config_file(name_or_path, kwargs: dict) -> str | None:
-    """The checkpoint's config.json on disk (a local directory, or the hub's cached copy), or None if
-    unavailable (LeRobot's loader then reports the missing file itself)."""
-    if os.path.isdir(name_or_path):
-        path = os.path.join(name_or_path, "config.json")
-        return path if os.path.isfile(path) else None
-    try:
-        from huggingface_hub import hf_hub_download
-
-        return hf_hub_download(
-            repo_id=str(name_or_path), filename="config.json", revision=kwargs.get("revision"),
-            cache_dir=kwargs.get("cache_dir"), token=kwargs.get("token"),
-            local_files_only=kwargs.get("local_files_only", False),
-        )
-    except Exception:
-        return None
+    return paths["config.json"]

@@ -6,7 +6,6 @@ and samples actions.
 
 from __future__ import annotations
 
-import os
 from collections import deque
 
 import torch
@@ -18,7 +17,6 @@ from .checkpoint_compat import (
     check_config_file,
     checkpoint_config_file,
     load_verified_state_dict,
-    require_hub_files,
 )
 from .configuration_awm_vla import AWMVLAConfig, camera_name
 from .inputs import read_observation
@@ -26,7 +24,6 @@ from .model import AWMVLAModel, WorldModelProbe
 from .rationale import RationaleLog, decode_rationales
 
 MODEL_FILE = "model.safetensors"
-CONFIG_FILE = "config.json"
 
 INSTALL_NOTE = """
 ## Using this AWM-VLA checkpoint
@@ -158,8 +155,6 @@ class AWMVLAPolicy(PreTrainedPolicy):
         """LeRobot's from_pretrained, after checking the checkpoint's config.json against this plugin
         version (unknown fields, fields of older versions); the weights then load strictly. See
         checkpoint_compat.py."""
-        if not os.path.isdir(pretrained_name_or_path):
-            require_hub_files(str(pretrained_name_or_path), (CONFIG_FILE, MODEL_FILE), kwargs)
         config_file = checkpoint_config_file(pretrained_name_or_path, kwargs)
         if config_file is not None:
             check_config_file(config_file, cls.config_class)
