@@ -78,6 +78,10 @@ ADDED_FIELDS: dict[str, str] = {
     "rationale_dir": "None: no rationale files, as before",
     "rationale_move_threshold": "only read with rationales",
     "image_shift": "0: no augmentation, as before; training-only, so inference never reads it",
+    "inference_noise_scale": "1.0: unit noise, as before; inference-only",
+    "vision_keypoints": "0: no keypoint tokens and no keypoint weights, as before",
+    "dit_observation_conditioning": "False: the DiT's norms read the time only and have no observation "
+                                    "embedding, as before",
 }
 
 

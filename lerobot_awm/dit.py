@@ -20,11 +20,14 @@ class FlowMatchingDiT(nn.Module):
     """Predicts the flow-matching velocity of a noised action chunk.
 
     Also returns the hidden sequence after block `alignment_layer`, where the future-token activations
-    are read for alignment (FLARE reads after block 6 of 8).
+    are read for alignment (FLARE reads after block 6 of 8). With `observation_conditioning` every block's
+    adaptive norm reads the pooled vision-language tokens and the state besides the time (Diffusion Policy's
+    FiLM conditioning), so the observation shapes every block directly, not only through cross-attention.
     """
 
     def __init__(self, *, state_dim: int, action_dim: int, chunk_size: int, num_future_tokens: int, dim: int,
-                 num_heads: int, mlp_ratio: float, dropout: float, num_layers: int, alignment_layer: int):
+                 num_heads: int, mlp_ratio: float, dropout: float, num_layers: int, alignment_layer: int,
+                 observation_conditioning: bool = False):
         super().__init__()
         self.num_future_tokens = num_future_tokens
         self.alignment_layer = alignment_layer
@@ -42,11 +45,16 @@ class FlowMatchingDiT(nn.Module):
         )
         self.out_norm = nn.LayerNorm(dim, elementwise_affine=False)
         self.action_out = nn.Linear(dim, action_dim)
+        self.observation_embed = (
+            nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim)) if observation_conditioning else None
+        )
 
     def shared_parameters(self) -> list[nn.Parameter]:
         """The parameters that every loss reaches: everything up to block `alignment_layer` (exact MGDA)."""
         shared = [*self.state_proj.parameters(), *self.action_in.parameters(), self.action_position,
                   *self.time_embed.parameters()]
+        if self.observation_embed is not None:
+            shared.extend(self.observation_embed.parameters())
         if self.future_tokens is not None:
             shared.append(self.future_tokens)
         for block in self.blocks[: self.alignment_layer]:
@@ -61,7 +69,8 @@ class FlowMatchingDiT(nn.Module):
         actions and the rationale owe to them (lerobot_awm.explain), which leaves the parameters untouched.
         """
         batch = state.shape[0]
-        parts = [self.state_proj(state).unsqueeze(1)]  # (B, 1, D)
+        state_token = self.state_proj(state)  # (B, D)
+        parts = [state_token.unsqueeze(1)]  # (B, 1, D)
         if self.future_tokens is not None:
             tokens = (
                 self.future_tokens
@@ -71,10 +80,12 @@ class FlowMatchingDiT(nn.Module):
             parts.append(tokens.expand(batch, -1, -1))  # (B, M, D)
         parts.append(self.action_in(noisy_actions) + self.action_position)  # (B, chunk, D)
         x = torch.cat(parts, dim=1)  # (B, 1 + M + chunk, D)
-        time_embedding = self.time_embed(time)  # (B, D)
+        conditioning = self.time_embed(time)  # (B, D)
+        if self.observation_embed is not None:
+            conditioning = conditioning + self.observation_embed(context.mean(dim=1)) + state_token
         aligned_hidden = x
         for depth, block in enumerate(self.blocks, start=1):
-            x = block(x, time_embedding, context)
+            x = block(x, conditioning, context)
             if depth == self.alignment_layer:
                 aligned_hidden = x
         velocity = self.action_out(self.out_norm(x[:, -noisy_actions.shape[1]:]))  # (B, chunk, A)

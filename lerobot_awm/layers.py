@@ -72,7 +72,8 @@ class TimestepEmbedding(nn.Module):
 
 
 class AdaLNDiTBlock(nn.Module):
-    """DiT block with adaptive layer norm (shift, scale, gate from the timestep embedding).
+    """DiT block with adaptive layer norm (shift, scale, gate from the conditioning: the timestep embedding,
+    plus the observation's when the DiT is built with it).
 
     `cross=True` blocks attend from the sequence to the vision-language tokens; `cross=False` blocks
     self-attend over the sequence. The modulation is zero-initialised, so each block starts as identity.
@@ -90,10 +91,10 @@ class AdaLNDiTBlock(nn.Module):
         nn.init.zeros_(self.modulation[1].weight)
         nn.init.zeros_(self.modulation[1].bias)
 
-    def forward(self, x: Tensor, time_embedding: Tensor, context: Tensor) -> Tensor:
-        """x: (B, S, D) sequence; time_embedding: (B, D); context: (B, Q, D) vision-language tokens."""
+    def forward(self, x: Tensor, conditioning: Tensor, context: Tensor) -> Tensor:
+        """x: (B, S, D) sequence; conditioning: (B, D); context: (B, Q, D) vision-language tokens."""
         shift1, scale1, gate1, shift2, scale2, gate2 = (
-            self.modulation(time_embedding).unsqueeze(1).chunk(6, dim=-1)
+            self.modulation(conditioning).unsqueeze(1).chunk(6, dim=-1)
         )
         h = self.norm1(x) * (1 + scale1) + shift1  # (B, S, D)
         if self.cross:

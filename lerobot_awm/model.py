@@ -83,6 +83,7 @@ class AWMVLAModel(nn.Module):
             pretrained_name=config.pretrained_vision_model,
             cnn_channels=config.cnn_channels,
             out_dim=config.hidden_dim,
+            num_keypoints=config.vision_keypoints,
         )
         width = dict(
             dim=config.hidden_dim,
@@ -105,6 +106,7 @@ class AWMVLAModel(nn.Module):
             num_future_tokens=config.num_future_tokens,
             num_layers=config.dit_layers,
             alignment_layer=config.alignment_layer,
+            observation_conditioning=config.dit_observation_conditioning,
             **width,
         )
         # No parameters, so it leaves the initial weights (and old checkpoints' keys) as they were.
@@ -149,7 +151,7 @@ class AWMVLAModel(nn.Module):
         device = observation.state.device
         shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
         if noise is None:
-            noise = sample_noise(shape, device)
+            noise = sample_noise(shape, device) * cfg.inference_noise_scale
         elif tuple(noise.shape) != shape:
             raise ValueError(f"awm_vla: `noise` has shape {tuple(noise.shape)}; expected {shape}.")
         activations: list[Tensor] = []

@@ -17,14 +17,43 @@ class TokenLayout(NamedTuple):
     grid: tuple[int, int] | None  # (h, w) of one camera's tokens (CNN backbone only)
 
 
+class SpatialKeypoints(nn.Module):
+    """Spatial softmax (robomimic, Diffusion Policy): each of K heatmaps over a feature map becomes its
+    expected (x, y) in [-1, 1], then one token.
+
+    Why: a 6 x 6 token grid places an object only to within a cell (~16 px at 96 px), while the expected
+    position under a softmax is continuous, which is the precision a press or a grasp needs from little data.
+    """
+
+    def __init__(self, in_channels: int, num_keypoints: int, out_dim: int):
+        super().__init__()
+        self.heatmaps = nn.Conv2d(in_channels, num_keypoints, kernel_size=1)
+        self.coordinates_proj = nn.Linear(2, out_dim)
+        self.keypoint_embed = nn.Parameter(torch.randn(1, num_keypoints, out_dim) * 0.02)
+
+    def forward(self, features: Tensor) -> Tensor:  # (N, C, h, w) -> (N, K, D)
+        heatmaps = self.heatmaps(features)  # (N, K, h, w)
+        h, w = heatmaps.shape[-2:]
+        attention = heatmaps.flatten(2).softmax(dim=-1)  # (N, K, h*w)
+        ys, xs = torch.meshgrid(
+            torch.linspace(-1.0, 1.0, h, device=features.device),
+            torch.linspace(-1.0, 1.0, w, device=features.device),
+            indexing="ij",
+        )
+        grid = torch.stack([xs.flatten(), ys.flatten()], dim=-1)  # (h*w, 2)
+        coordinates = attention @ grid  # (N, K, 2)
+        return self.coordinates_proj(coordinates) + self.keypoint_embed
+
+
 class ConvTokenizer(nn.Module):
     """Small CNN trained from scratch: a stride-4 patchify stem, then stride-2 conv stages.
 
     Cheap on purpose: the EMA target runs it again on the future frame, so its cost is what global
-    alignment adds to a training step.
+    alignment adds to a training step. With `num_keypoints`, spatial-softmax keypoints read the input of the
+    last stage (twice the grid's resolution) and come back as extra tokens.
     """
 
-    def __init__(self, channels: tuple[int, ...], out_dim: int):
+    def __init__(self, channels: tuple[int, ...], out_dim: int, num_keypoints: int = 0):
         super().__init__()
         layers: list[nn.Module] = [
             nn.Conv2d(3, channels[0], kernel_size=4, stride=4), nn.GroupNorm(1, channels[0]), nn.GELU()
@@ -35,10 +64,20 @@ class ConvTokenizer(nn.Module):
             ]
         self.body = nn.Sequential(*layers)
         self.proj = nn.Conv2d(channels[-1], out_dim, kernel_size=1)
+        keypoint_channels = channels[-2] if len(channels) > 1 else channels[0]
+        self.keypoints = (
+            SpatialKeypoints(keypoint_channels, num_keypoints, out_dim) if num_keypoints else None
+        )
 
-    def forward(self, images: Tensor) -> Tensor:  # (N, 3, H, W) in [0, 1]
-        features = self.proj(self.body(images * 2.0 - 1.0))  # (N, D, h, w)
-        return features.flatten(2).transpose(1, 2)  # (N, h*w, D), row-major over the (h, w) grid
+    def forward(self, images: Tensor) -> tuple[Tensor, Tensor | None]:  # (N, 3, H, W) in [0, 1]
+        """Returns the grid tokens (N, h*w, D), row-major over the (h, w) grid, and the keypoint tokens
+        (N, K, D) or None."""
+        last_stage_input = self.body[:-3](images * 2.0 - 1.0)  # each stage is conv, norm, GELU
+        features = self.body[-3:](last_stage_input)  # (N, C, h, w)
+        grid = self.proj(features).flatten(2).transpose(1, 2)  # (N, h*w, D)
+        if self.keypoints is None:
+            return grid, None
+        return grid, self.keypoints(last_stage_input if len(self.body) > 3 else features)
 
     def grid_shape(self, image_shape: tuple[int, int]) -> tuple[int, int]:
         with torch.no_grad():
@@ -73,7 +112,7 @@ class PretrainedTokenizer(nn.Module):
         hidden = self.model(
             pixel_values=(images - self.pixel_mean) / self.pixel_std
         ).last_hidden_state  # (N, T, C)
-        return self.proj(hidden)  # (N, T, D)
+        return self.proj(hidden), None  # (N, T, D); no keypoints
 
 
 def _image_statistics(name_or_path: str) -> tuple[list[float], list[float]]:
@@ -86,20 +125,26 @@ def _image_statistics(name_or_path: str) -> tuple[list[float], list[float]]:
         return [0.485, 0.456, 0.406], [0.229, 0.224, 0.225]
 
 
+class CameraTokens(NamedTuple):
+    grid: Tensor  # (B, C*T, D) every camera's token grid, in `TokenLayout` order
+    keypoints: Tensor | None  # (B, C*K, D) spatial-softmax keypoint tokens, or None
+
+
 class MultiCameraEncoder(nn.Module):
     """Shared tokenizer over all cameras plus a learned embedding per camera and per token position."""
 
     def __init__(self, *, camera_keys: list[str], image_shape: tuple[int, int], backbone: str,
-                 pretrained_name: str | None, cnn_channels: tuple[int, ...], out_dim: int):
+                 pretrained_name: str | None, cnn_channels: tuple[int, ...], out_dim: int,
+                 num_keypoints: int = 0):
         super().__init__()
         self.camera_keys = list(camera_keys)
         self.image_shape = tuple(image_shape)  # (H, W) the tokenizer sees
         if backbone == "cnn":
-            self.tokenizer: nn.Module = ConvTokenizer(tuple(cnn_channels), out_dim)
+            self.tokenizer: nn.Module = ConvTokenizer(tuple(cnn_channels), out_dim, num_keypoints)
         else:
             self.tokenizer = PretrainedTokenizer(pretrained_name, out_dim)
         with torch.no_grad():
-            num_tokens = self.tokenizer(torch.zeros(1, 3, *self.image_shape)).shape[1]
+            num_tokens = self.tokenizer(torch.zeros(1, 3, *self.image_shape))[0].shape[1]
         self.camera_embed = nn.Parameter(torch.zeros(len(self.camera_keys), 1, out_dim))
         self.position_embed = nn.Parameter(torch.randn(1, num_tokens, out_dim) * 0.02)
         self.tokens_per_camera = num_tokens
@@ -110,13 +155,16 @@ class MultiCameraEncoder(nn.Module):
     def token_layout(self) -> TokenLayout:
         return TokenLayout(self.camera_keys, self.tokens_per_camera, self.grid_shape)
 
-    def forward(self, images: dict[str, Tensor]) -> Tensor:
-        """images: camera key -> (B, 3, H, W) in [0, 1]. Returns (B, n_cameras * tokens_per_camera, D)."""
+    def forward(self, images: dict[str, Tensor]) -> CameraTokens:
+        """images: camera key -> (B, 3, H, W) in [0, 1]."""
         stacked = torch.stack([images[key] for key in self.camera_keys], dim=1)  # (B, C, 3, H, W)
         batch, n_cams = stacked.shape[:2]
         flat = stacked.flatten(0, 1)  # (B*C, 3, H, W)
         if tuple(flat.shape[-2:]) != self.image_shape:
             flat = F.interpolate(flat, size=self.image_shape, mode="bilinear", align_corners=False)
-        tokens = self.tokenizer(flat) + self.position_embed  # (B*C, T, D)
-        tokens = tokens.view(batch, n_cams, self.tokens_per_camera, -1) + self.camera_embed.unsqueeze(0)
-        return tokens.flatten(1, 2)  # (B, C*T, D)
+        grid, keypoints = self.tokenizer(flat)  # (B*C, T, D), (B*C, K, D) | None
+        camera_embed = self.camera_embed.unsqueeze(0)  # (1, C, 1, D)
+        grid = (grid + self.position_embed).view(batch, n_cams, self.tokens_per_camera, -1) + camera_embed
+        if keypoints is not None:
+            keypoints = (keypoints.view(batch, n_cams, keypoints.shape[1], -1) + camera_embed).flatten(1, 2)
+        return CameraTokens(grid.flatten(1, 2), keypoints)

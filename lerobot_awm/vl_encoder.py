@@ -38,8 +38,12 @@ class VisionLanguageEncoder(nn.Module):
 
         Returns (B, num_queries, D), and with `return_camera_tokens` also the camera tokens (B, Nv, D).
         """
-        camera_tokens = self.cameras(images)  # (B, Nv, D)
-        vision_tokens = camera_tokens + self.modality_embed[0]
+        camera_tokens, keypoint_tokens = self.cameras(images)  # (B, Nv, D), (B, Nk, D) | None
+        if keypoint_tokens is not None:
+            vision_tokens = torch.cat([camera_tokens, keypoint_tokens], dim=1)  # (B, Nv + Nk, D)
+        else:
+            vision_tokens = camera_tokens
+        vision_tokens = vision_tokens + self.modality_embed[0]
         language_tokens = self.language_proj(language) + self.modality_embed[1]  # (B, T, D)
         tokens = torch.cat([vision_tokens, language_tokens], dim=1)  # (B, Nv + T, D)
         vision_padding = torch.zeros(vision_tokens.shape[:2], dtype=torch.bool, device=tokens.device)

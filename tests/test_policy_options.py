@@ -1,0 +1,112 @@
+"""Design options of the policy: spatial-softmax keypoint tokens, observation-conditioned DiT norms and the
+inference noise scale; what each does, and that the defaults build exactly the network they built before."""
+
+import pytest
+import torch
+from policy_helpers import inference_batch, tiny_config, tiny_policy, training_batch
+
+from lerobot_awm.vision import SpatialKeypoints
+
+
+def test_a_keypoint_sits_where_its_heatmap_peaks():
+    keypoints = SpatialKeypoints(in_channels=1, num_keypoints=1, out_dim=4)
+    with torch.no_grad():
+        keypoints.heatmaps.weight.fill_(50.0)
+        keypoints.heatmaps.bias.zero_()
+    captured = {}
+    keypoints.coordinates_proj.register_forward_hook(lambda _m, args, _out: captured.update(xy=args[0]))
+    features = torch.zeros(2, 1, 5, 9)
+    features[0, 0, 0, 8] = 1.0  # top right
+    features[1, 0, 4, 0] = 1.0  # bottom left
+    tokens = keypoints(features)
+    assert tokens.shape == (2, 1, 4)
+    torch.testing.assert_close(
+        captured["xy"][:, 0], torch.tensor([[1.0, -1.0], [-1.0, 1.0]]), atol=1e-3, rtol=0
+    )
+
+
+def test_keypoint_tokens_reach_the_fuser_but_not_the_camera_grid():
+    policy = tiny_policy(vision_keypoints=3)
+    cameras = policy.model.vl_encoder.cameras
+    grid, keypoints = cameras({"observation.image": torch.rand(2, 3, 32, 32)})
+    assert grid.shape == (2, cameras.tokens_per_camera, 32)  # object pooling reads the grid layout unchanged
+    assert keypoints.shape == (2, 3, 32)
+    policy.train()
+    # adaLN-Zero blocks start as identity (zero gates), so the context gets gradients from the second step on.
+    optimizer = torch.optim.SGD(policy.get_optim_params(), lr=0.1)
+    policy.forward(training_batch(policy.config))[0].backward()
+    optimizer.step()
+    optimizer.zero_grad(set_to_none=True)
+    policy.forward(training_batch(policy.config, seed=1))[0].backward()
+    heatmap_grad = policy.model.vl_encoder.cameras.tokenizer.keypoints.heatmaps.weight.grad
+    assert heatmap_grad is not None and heatmap_grad.abs().sum() > 0
+
+
+def test_observation_conditioning_makes_every_block_depend_on_the_image():
+    torch.manual_seed(0)
+    policy = tiny_policy(dit_observation_conditioning=True)
+    head = policy.model.action_head
+    for block in head.blocks:  # the zero-initialised modulation would hide the path at initialisation
+        torch.nn.init.normal_(block.modulation[1].weight, std=0.1)
+    state, noisy = torch.randn(1, 3), torch.randn(1, 4, 2)
+    time, context = torch.full((1,), 0.5), torch.randn(1, 8, 32)
+    for block in head.blocks:  # cut cross-attention: the context reaches the blocks only through the norms
+        if block.cross:
+            block.attn.out_proj.weight.data.zero_()
+            block.attn.out_proj.bias.data.zero_()
+    outputs = [head(state, noisy, time, c).velocity for c in (context, torch.randn(1, 8, 32))]
+    assert not torch.allclose(outputs[0], outputs[1])
+
+    plain = tiny_policy(dit_observation_conditioning=False).model.action_head
+    for block in plain.blocks:
+        torch.nn.init.normal_(block.modulation[1].weight, std=0.1)
+        if block.cross:
+            block.attn.out_proj.weight.data.zero_()
+            block.attn.out_proj.bias.data.zero_()
+    outputs = [plain(state, noisy, time, c).velocity for c in (context, torch.randn(1, 8, 32))]
+    torch.testing.assert_close(outputs[0], outputs[1])
+
+
+def test_defaults_build_the_same_weights_as_before():
+    names = set(tiny_policy().state_dict())
+    assert not any("keypoints" in n or "observation_embed" in n for n in names)
+    extended = set(tiny_policy(vision_keypoints=2, dit_observation_conditioning=True).state_dict())
+    added = extended - names
+    assert added and all("keypoints" in n or "observation_embed" in n for n in added)
+    assert names <= extended
+
+
+def test_options_train_infer_and_round_trip(tmp_path):
+    policy = tiny_policy(vision_keypoints=2, dit_observation_conditioning=True)
+    policy.train()
+    loss, info = policy.forward(training_batch(policy.config))
+    assert torch.isfinite(loss) and all(isinstance(v, float) for v in info.values())
+    policy.eval()
+    observation = inference_batch(policy.config)
+    noise = torch.randn(2, policy.config.chunk_size, 2)
+    policy.save_pretrained(tmp_path)
+    loaded = type(policy).from_pretrained(tmp_path)
+    loaded.eval()
+    torch.testing.assert_close(
+        policy.predict_action_chunk(observation, noise=noise),
+        loaded.predict_action_chunk(observation, noise=noise),
+    )
+
+
+def test_keypoints_need_the_cnn_backbone():
+    with pytest.raises(ValueError, match="vision_keypoints"):
+        tiny_config(vision_keypoints=4, vision_backbone="pretrained", pretrained_vision_model="x")
+    with pytest.raises(ValueError, match="vision_keypoints"):
+        tiny_config(vision_keypoints=-1)
+
+
+def test_zero_inference_noise_samples_deterministically():
+    policy = tiny_policy(inference_noise_scale=0.0).eval()
+    observation = inference_batch(policy.config)
+    first = policy.predict_action_chunk(observation)
+    torch.manual_seed(123)
+    torch.testing.assert_close(first, policy.predict_action_chunk(observation))
+    stochastic = tiny_policy().eval()
+    assert not torch.equal(
+        stochastic.predict_action_chunk(observation), stochastic.predict_action_chunk(observation)
+    )
