@@ -71,5 +71,5 @@ PYEOF
 echo "checkpoint:  $CHECKPOINT  (lerobot-eval --policy.path=$CHECKPOINT ...)"
 echo "rationales:  $OUT/explain/rationale_000.png, $OUT/explain/rationale_000.gif, $OUT/eval/rationales/"
 echo "diagnosis:   $OUT/diagnose.json"
-echo "compare with LeRobot's ACT on the same data, seeds and scenes:"
-echo "  .venv/bin/python -m lerobot_awm.experiments run benchmarks/experiments/button_press_vs_act.json"
+echo "compare with LeRobot's ACT on the same data and test scenes (3 seeds, 2 suites: hours on 2 cores):"
+echo "  .venv/bin/python -m lerobot_awm.experiments run benchmarks/experiments/button_press_test.json --rows awm_vla,act"

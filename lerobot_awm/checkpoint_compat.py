@@ -15,9 +15,11 @@ calls for every pretrained checkpoint: --policy.path in lerobot-eval / lerobot-t
       is unknown here, so no guess is made; upgrade the plugin. (Where LeRobot's CLI parses the file itself
       first, e.g. `lerobot-eval --policy.path`, draccus' own error comes first: "The fields `...` are not
       valid for AWMVLAConfig".)
-    * A field missing from the file (written by an older plugin) takes its default; every field added after
-      the first version is listed in `ADDED_FIELDS` with why its default reproduces what versions without it
-      did, and a warning names the missing ones. Fields that change the architecture cannot be silently wrong:
+    * A field missing from the file (written by an older plugin) takes its default, or, for a field whose
+      default changed after it was added, the value files without it meant (`DEFAULTS_BEFORE_FIELD`, applied
+      by `AWMVLAPolicy.from_pretrained` to the config it builds); every field added after the first version
+      is listed in `ADDED_FIELDS` with why that value reproduces what versions without it did, and a warning
+      names the missing ones. Fields that change the architecture cannot be silently wrong:
       the strict weight check above refuses the mismatch. A missing field that every version writes means the
       file is incomplete: an error.
     * Fields are never removed without an alias: a renamed field keeps its old name as a deprecated config
@@ -80,8 +82,14 @@ ADDED_FIELDS: dict[str, str] = {
     "image_shift": "0: no augmentation, as before; training-only, so inference never reads it",
     "inference_noise_scale": "1.0: unit noise, as before; inference-only",
     "vision_keypoints": "0: no keypoint tokens and no keypoint weights, as before",
-    "dit_observation_conditioning": "False: the DiT's norms read the time only and have no observation "
-                                    "embedding, as before",
+    "dit_observation_conditioning": "files without it get False (DEFAULTS_BEFORE_FIELD): the DiT's norms "
+                                    "read the time only, as before",
+}
+
+# Added field whose default is not what files without it meant -> the value such files get. Every new
+# config.json holds every field, so only files written before the field existed are affected.
+DEFAULTS_BEFORE_FIELD: dict[str, Any] = {
+    "dit_observation_conditioning": False,  # default True since the validation round of issue 10
 }
 
 
@@ -224,8 +232,11 @@ def _plugin_version() -> str:
         return "unknown version"
 
 
-def check_config_file(config_file: str | os.PathLike, config_cls) -> None:
-    """Compare a checkpoint's config.json with this version's fields (see the module docstring)."""
+def check_config_file(config_file: str | os.PathLike, config_cls) -> dict[str, Any]:
+    """Compare a checkpoint's config.json with this version's fields (see the module docstring).
+
+    Returns the values that fields missing from the file must take instead of their defaults
+    (`DEFAULTS_BEFORE_FIELD`)."""
     import json
 
     config_file = Path(config_file)
@@ -256,11 +267,12 @@ def check_config_file(config_file: str | os.PathLike, config_cls) -> None:
     older = sorted(missing & set(ADDED_FIELDS))
     if older:
         logger.warning(
-            "awm_vla checkpoint: %s was written by an older plugin version; missing field(s) take their "
-            "defaults, which reproduce it: %s",
+            "awm_vla checkpoint: %s was written by an older plugin version; missing field(s) take the "
+            "values that reproduce it: %s",
             config_file,
             "; ".join(f"{name} ({ADDED_FIELDS[name]})" for name in older),
         )
+    return {name: DEFAULTS_BEFORE_FIELD[name] for name in missing & set(DEFAULTS_BEFORE_FIELD)}
 
 
 def apply_field_aliases(config) -> None:

@@ -66,7 +66,8 @@ class AWMVLAConfig(PreTrainedConfig):
             tokens; with alignment off they stay unsupervised (as in GR00T N1.5), and 0 removes them.
         alignment_layer (int): Future-token activations are read after this many DiT blocks (FLARE: 6 of 8).
         dit_observation_conditioning (bool): Every DiT block's adaptive norm also reads the pooled
-            vision-language tokens and the state (Diffusion Policy's FiLM), not only the flow-matching time.
+            vision-language tokens and the state (Diffusion Policy's FiLM), not only the flow-matching time;
+            chosen on validation scenes (README, "Choosing settings on validation scenes").
         dropout (float): Dropout in attention and MLP layers.
         image_shift (int): Random-shift augmentation in training: frames padded by this many border pixels
             and cropped back at a random offset, per image (DrQ); 0 = off. Never applied at inference.
@@ -145,7 +146,7 @@ class AWMVLAConfig(PreTrainedConfig):
     dit_layers: int = 8  # DiT blocks (even: cross-attention to VL tokens, odd: self-attention)
     num_future_tokens: int = 32  # Learnable future tokens M in the DiT sequence (0: none, policy-only)
     alignment_layer: int = 6  # Future-token activations are read after this many DiT blocks
-    dit_observation_conditioning: bool = False  # DiT norms read pooled VL tokens and state besides the time
+    dit_observation_conditioning: bool = True  # DiT norms read pooled VL tokens and state besides the time
     dropout: float = 0.0  # Dropout in attention and MLP layers
     image_shift: int = 0  # Training-only random shift of frames by up to this many pixels (DrQ); 0 = off
 

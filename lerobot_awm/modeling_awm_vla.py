@@ -6,6 +6,7 @@ and samples actions.
 
 from __future__ import annotations
 
+import os
 from collections import deque
 
 import torch
@@ -153,11 +154,16 @@ class AWMVLAPolicy(PreTrainedPolicy):
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *, config=None, **kwargs):
         """LeRobot's from_pretrained, after checking the checkpoint's config.json against this plugin
-        version (unknown fields, fields of older versions); the weights then load strictly. See
-        checkpoint_compat.py."""
+        version (unknown fields, fields of older versions, which get the values they meant then); the
+        weights then load strictly. See checkpoint_compat.py."""
         config_file = checkpoint_config_file(pretrained_name_or_path, kwargs)
         if config_file is not None:
-            check_config_file(config_file, cls.config_class)
+            earlier_values = check_config_file(config_file, cls.config_class)
+            if earlier_values:
+                if config is None:
+                    config = cls.config_class.from_pretrained(os.path.dirname(config_file))
+                for name, value in earlier_values.items():
+                    setattr(config, name, value)
         return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     def _save_pretrained(self, save_directory, state_dict=None) -> None:

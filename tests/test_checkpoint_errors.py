@@ -171,15 +171,26 @@ def test_unknown_field_from_a_newer_version_is_an_error(copy):
         AWMVLAPolicy.from_pretrained(directory)
 
 
-def test_fields_added_since_an_older_version_take_their_documented_defaults(copy, saved, caplog):
-    directory = copy()
-    edit_config(directory, lambda c: [c.pop(k) for k in checkpoint_compat.ADDED_FIELDS])
+def test_fields_added_since_an_older_version_take_their_documented_values(tmp_path, caplog):
+    """A config.json without the added fields, next to weights of the architecture that version built
+    (`DEFAULTS_BEFORE_FIELD` where a default changed since), loads as that policy: from the directory alone
+    and with the config parsed first, as lerobot-eval --policy.path does."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    old = tiny_policy(**checkpoint_compat.DEFAULTS_BEFORE_FIELD).eval()
+    old.save_pretrained(tmp_path)
+    edit_config(tmp_path, lambda c: [c.pop(k) for k in checkpoint_compat.ADDED_FIELDS])
     with caplog.at_level(logging.WARNING, logger="lerobot_awm.checkpoint_compat"):
-        loaded = AWMVLAPolicy.from_pretrained(directory)
+        loaded = AWMVLAPolicy.from_pretrained(tmp_path)
     assert "written by an older plugin version" in caplog.text and "mgda_normalization" in caplog.text
     defaults = AWMVLAConfig(device="cpu")
     assert loaded.config.mgda_normalization == defaults.mgda_normalization
-    torch.testing.assert_close(actions(loaded), actions(saved[0]), rtol=0, atol=0)
+    for name, value in checkpoint_compat.DEFAULTS_BEFORE_FIELD.items():
+        assert getattr(loaded.config, name) == value != getattr(defaults, name)
+    torch.testing.assert_close(actions(loaded), actions(old), rtol=0, atol=0)
+    parsed = PreTrainedConfig.from_pretrained(tmp_path)
+    through_cli = AWMVLAPolicy.from_pretrained(tmp_path, config=parsed)
+    torch.testing.assert_close(actions(through_cli), actions(old), rtol=0, atol=0)
 
 
 def test_a_missing_field_that_changes_the_architecture_is_refused_not_guessed(tmp_path):

@@ -1,5 +1,6 @@
 """Design options of the policy: spatial-softmax keypoint tokens, observation-conditioned DiT norms and the
-inference noise scale; what each does, and that the defaults build exactly the network they built before."""
+inference noise scale; what each does, and that each adds only its own weights (old checkpoints: see
+test_checkpoint_errors)."""
 
 import pytest
 import torch
@@ -67,17 +68,17 @@ def test_observation_conditioning_makes_every_block_depend_on_the_image():
     torch.testing.assert_close(outputs[0], outputs[1])
 
 
-def test_defaults_build_the_same_weights_as_before():
-    names = set(tiny_policy().state_dict())
+def test_the_options_only_add_their_own_weights():
+    names = set(tiny_policy(dit_observation_conditioning=False).state_dict())
     assert not any("keypoints" in n or "observation_embed" in n for n in names)
-    extended = set(tiny_policy(vision_keypoints=2, dit_observation_conditioning=True).state_dict())
+    extended = set(tiny_policy(vision_keypoints=2).state_dict())  # observation conditioning is the default
     added = extended - names
     assert added and all("keypoints" in n or "observation_embed" in n for n in added)
     assert names <= extended
 
 
 def test_options_train_infer_and_round_trip(tmp_path):
-    policy = tiny_policy(vision_keypoints=2, dit_observation_conditioning=True)
+    policy = tiny_policy(vision_keypoints=2)
     policy.train()
     loss, info = policy.forward(training_batch(policy.config))
     assert torch.isfinite(loss) and all(isinstance(v, float) for v in info.values())
