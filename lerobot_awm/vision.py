@@ -6,6 +6,7 @@ from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F  # noqa: N812
+from lerobot.policies.diffusion.modeling_diffusion import SpatialSoftmax
 from torch import Tensor, nn
 
 
@@ -18,31 +19,21 @@ class TokenLayout(NamedTuple):
 
 
 class SpatialKeypoints(nn.Module):
-    """Spatial softmax (robomimic, Diffusion Policy): each of K heatmaps over a feature map becomes its
-    expected (x, y) in [-1, 1], then one token.
+    """Spatial softmax (LeRobot's port of robomimic's, as Diffusion Policy uses it): each of K heatmaps over a
+    feature map becomes its expected (x, y) in [-1, 1], then one token.
 
     Why: a 6 x 6 token grid places an object only to within a cell (~16 px at 96 px), while the expected
     position under a softmax is continuous, which is the precision a press or a grasp needs from little data.
     """
 
-    def __init__(self, in_channels: int, num_keypoints: int, out_dim: int):
+    def __init__(self, feature_shape: tuple[int, int, int], num_keypoints: int, out_dim: int):
         super().__init__()
-        self.heatmaps = nn.Conv2d(in_channels, num_keypoints, kernel_size=1)
+        self.softmax = SpatialSoftmax(feature_shape, num_kp=num_keypoints)  # (C, h, w) -> (K, 2)
         self.coordinates_proj = nn.Linear(2, out_dim)
         self.keypoint_embed = nn.Parameter(torch.randn(1, num_keypoints, out_dim) * 0.02)
 
     def forward(self, features: Tensor) -> Tensor:  # (N, C, h, w) -> (N, K, D)
-        heatmaps = self.heatmaps(features)  # (N, K, h, w)
-        h, w = heatmaps.shape[-2:]
-        attention = heatmaps.flatten(2).softmax(dim=-1)  # (N, K, h*w)
-        ys, xs = torch.meshgrid(
-            torch.linspace(-1.0, 1.0, h, device=features.device),
-            torch.linspace(-1.0, 1.0, w, device=features.device),
-            indexing="ij",
-        )
-        grid = torch.stack([xs.flatten(), ys.flatten()], dim=-1)  # (h*w, 2)
-        coordinates = attention @ grid  # (N, K, 2)
-        return self.coordinates_proj(coordinates) + self.keypoint_embed
+        return self.coordinates_proj(self.softmax(features)) + self.keypoint_embed
 
 
 class ConvTokenizer(nn.Module):
@@ -53,7 +44,8 @@ class ConvTokenizer(nn.Module):
     last stage (twice the grid's resolution) and come back as extra tokens.
     """
 
-    def __init__(self, channels: tuple[int, ...], out_dim: int, num_keypoints: int = 0):
+    def __init__(self, channels: tuple[int, ...], out_dim: int, num_keypoints: int = 0,
+                 image_shape: tuple[int, int] | None = None):
         super().__init__()
         layers: list[nn.Module] = [
             nn.Conv2d(3, channels[0], kernel_size=4, stride=4), nn.GroupNorm(1, channels[0]), nn.GELU()
@@ -64,20 +56,22 @@ class ConvTokenizer(nn.Module):
             ]
         self.body = nn.Sequential(*layers)
         self.proj = nn.Conv2d(channels[-1], out_dim, kernel_size=1)
-        keypoint_channels = channels[-2] if len(channels) > 1 else channels[0]
-        self.keypoints = (
-            SpatialKeypoints(keypoint_channels, num_keypoints, out_dim) if num_keypoints else None
-        )
+        # Keypoints read the body after this many layers: the last stage's input (the stem's output when the
+        # stem is the only stage). Each stage is conv, norm, GELU.
+        self.keypoint_depth = max(len(self.body) - 3, 3)
+        self.keypoints = None
+        if num_keypoints:
+            with torch.no_grad():
+                keypoint_input = self.body[: self.keypoint_depth](torch.zeros(1, 3, *image_shape))
+            self.keypoints = SpatialKeypoints(tuple(keypoint_input.shape[1:]), num_keypoints, out_dim)
 
     def forward(self, images: Tensor) -> tuple[Tensor, Tensor | None]:  # (N, 3, H, W) in [0, 1]
         """Returns the grid tokens (N, h*w, D), row-major over the (h, w) grid, and the keypoint tokens
         (N, K, D) or None."""
-        last_stage_input = self.body[:-3](images * 2.0 - 1.0)  # each stage is conv, norm, GELU
-        features = self.body[-3:](last_stage_input)  # (N, C, h, w)
+        hidden = self.body[: self.keypoint_depth](images * 2.0 - 1.0)
+        features = self.body[self.keypoint_depth :](hidden)  # (N, C, h, w)
         grid = self.proj(features).flatten(2).transpose(1, 2)  # (N, h*w, D)
-        if self.keypoints is None:
-            return grid, None
-        return grid, self.keypoints(last_stage_input if len(self.body) > 3 else features)
+        return grid, self.keypoints(hidden) if self.keypoints is not None else None
 
     def grid_shape(self, image_shape: tuple[int, int]) -> tuple[int, int]:
         with torch.no_grad():
@@ -140,7 +134,9 @@ class MultiCameraEncoder(nn.Module):
         self.camera_keys = list(camera_keys)
         self.image_shape = tuple(image_shape)  # (H, W) the tokenizer sees
         if backbone == "cnn":
-            self.tokenizer: nn.Module = ConvTokenizer(tuple(cnn_channels), out_dim, num_keypoints)
+            self.tokenizer: nn.Module = ConvTokenizer(
+                tuple(cnn_channels), out_dim, num_keypoints, self.image_shape
+            )
         else:
             self.tokenizer = PretrainedTokenizer(pretrained_name, out_dim)
         with torch.no_grad():

@@ -10,10 +10,10 @@ from lerobot_awm.vision import SpatialKeypoints
 
 
 def test_a_keypoint_sits_where_its_heatmap_peaks():
-    keypoints = SpatialKeypoints(in_channels=1, num_keypoints=1, out_dim=4)
+    keypoints = SpatialKeypoints(feature_shape=(1, 5, 9), num_keypoints=1, out_dim=4)
     with torch.no_grad():
-        keypoints.heatmaps.weight.fill_(50.0)
-        keypoints.heatmaps.bias.zero_()
+        keypoints.softmax.nets.weight.fill_(50.0)
+        keypoints.softmax.nets.bias.zero_()
     captured = {}
     keypoints.coordinates_proj.register_forward_hook(lambda _m, args, _out: captured.update(xy=args[0]))
     features = torch.zeros(2, 1, 5, 9)
@@ -39,7 +39,7 @@ def test_keypoint_tokens_reach_the_fuser_but_not_the_camera_grid():
     optimizer.step()
     optimizer.zero_grad(set_to_none=True)
     policy.forward(training_batch(policy.config, seed=1))[0].backward()
-    heatmap_grad = policy.model.vl_encoder.cameras.tokenizer.keypoints.heatmaps.weight.grad
+    heatmap_grad = policy.model.vl_encoder.cameras.tokenizer.keypoints.softmax.nets.weight.grad
     assert heatmap_grad is not None and heatmap_grad.abs().sum() > 0
 
 
