@@ -188,6 +188,17 @@ def test_a_run_limited_to_some_rows_runs_those_first_and_leaves_the_rest(tmp_pat
     assert all("--policy.type=awm_vla" in c for c in rest.calls if c[0].endswith("lerobot-train"))
 
 
+def test_a_run_limited_to_one_dataset_runs_only_its_cells(tmp_path):
+    cheap = {"suite_spec": "metaworld:reach", "episodes_per_task": 2, "render_size": 32}
+    datasets = [*SPEC["datasets"], cheap]
+    runner(tmp_path, FakeCLIs(), datasets=datasets).run(["awm"], ["metaworld:reach"])
+    cells = json.loads((tmp_path / "results" / "tiny.json").read_text())["cells"]
+    assert {(c["row"], c["dataset"].split("|")[0]) for c in cells.values()} == {("awm", "metaworld:reach")}
+    assert len(cells) == 3 * 2
+    with pytest.raises(ValueError, match=r"\['metaworld:nope'\] are not suite specs"):
+        runner(tmp_path, FakeCLIs(), datasets=datasets).run(None, ["metaworld:nope"])
+
+
 def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path):
     first = runner(tmp_path, FakeCLIs())
     first.run()

@@ -45,6 +45,13 @@ def main(argv: list[str] | None = None) -> None:
         help="comma-separated row names: run only their missing cells, in this order within each seed "
         "(to spend a limited time on the rows that matter first; the table shows the rest as incomplete)",
     )
+    run.add_argument(
+        "--dataset",
+        action="append",
+        default=None,
+        metavar="SUITE_SPEC",
+        help="run only the datasets of this suite spec (repeatable; e.g. metaworld:button-press-topdown)",
+    )
     report = commands.add_parser("report", help="rewrite the table and chart of a results file")
     report.add_argument("results", type=Path)
     readme = commands.add_parser("readme", help="regenerate a README's results blocks from results files")
@@ -61,7 +68,7 @@ def main(argv: list[str] | None = None) -> None:
             args.work_dir / experiment.name,
             on_save=lambda results: write_report(results, results_path),
         )
-        runner.run(args.rows.split(",") if args.rows else None)
+        runner.run(args.rows.split(",") if args.rows else None, args.dataset)
         write_report(runner.results, results_path)
         print(results_path.with_suffix(".md").read_text())
     elif args.command == "readme":

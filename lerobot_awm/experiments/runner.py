@@ -154,10 +154,22 @@ class ExperimentRunner:
 
     # --- one experiment ------------------------------------------------------------------------------------
 
-    def pending(self, row_names: list[str] | None = None) -> list[tuple[Row, Dataset, int, list[int]]]:
+    def pending(
+        self, row_names: list[str] | None = None, suite_specs: list[str] | None = None
+    ) -> list[tuple[Row, Dataset, int, list[int]]]:
         """(row, dataset, seed, budgets still missing), seed-major: an interrupted run has every row at the
-        first seeds. `row_names` keeps only those rows, in that order within each seed."""
+        first seeds. `row_names` keeps only those rows, in that order within each seed; `suite_specs` only
+        the datasets of those suites (a cheap dataset at every seed before an expensive one)."""
         rows = self.experiment.rows
+        datasets = self.experiment.datasets
+        if suite_specs is not None:
+            known_specs = [dataset.suite_spec for dataset in datasets]
+            unknown = [spec for spec in suite_specs if spec not in known_specs]
+            if unknown:
+                raise ValueError(
+                    f"datasets: {unknown} are not suite specs of {self.experiment.name} ({known_specs})"
+                )
+            datasets = tuple(dataset for dataset in datasets if dataset.suite_spec in suite_specs)
         if row_names is not None:
             known = {row.name for row in rows}
             unknown = [name for name in row_names if name not in known]
@@ -166,7 +178,7 @@ class ExperimentRunner:
             rows = tuple(self.experiment.row(name) for name in row_names)
         out = []
         for seed in self.experiment.seeds:
-            for dataset in self.experiment.datasets:
+            for dataset in datasets:
                 for row in rows:
                     missing = [
                         b
@@ -177,8 +189,8 @@ class ExperimentRunner:
                         out.append((row, dataset, seed, missing))
         return out
 
-    def run(self, row_names: list[str] | None = None) -> dict:
-        todo = self.pending(row_names)
+    def run(self, row_names: list[str] | None = None, suite_specs: list[str] | None = None) -> dict:
+        todo = self.pending(row_names, suite_specs)
         self.log(
             f"{self.experiment.name}: {sum(len(b) for *_, b in todo)} cells to run "
             f"({len(self.results['cells'])} already in {self.results_path})"
