@@ -41,6 +41,9 @@ class AwmSuiteConfig(EnvConfig):
     instruction_split: str = "train"  # "heldout": phrasings never recorded into training data
     novel_appearance: bool = False  # flat colours never used in training
     seed_split: str = "eval"  # scenes: "eval" (test, for reported results) or "validation" (for tuning)
+    # Append one JSON line per finished episode (task, scene seed, success, did_other_task) to this file;
+    # `python -m lerobot_awm.envs.outcomes FILE` summarises it per task
+    outcomes_file: str | None = None
 
     @logs_config_errors
     def __post_init__(self) -> None:
@@ -70,6 +73,7 @@ class AwmSuiteConfig(EnvConfig):
             "cameras": self.cameras,
             "episode_length": self.episode_length,
             "novel_appearance": self.novel_appearance,
+            "outcomes_file": self.outcomes_file,
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, Any]]:

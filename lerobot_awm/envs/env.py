@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from lerobot_awm.envs.outcomes import append_outcome
 from lerobot_awm.envs.suites import (
     DEFAULT_RENDER_SIZE,
     SEEDS_PER_SPLIT,
@@ -77,6 +78,7 @@ class SuiteEnv(gym.Env, abc.ABC):
         cameras: str | Sequence[str] | None = None,  # None: the suite's first camera
         episode_length: int | None = None,  # None: the suite's default
         novel_appearance: bool = False,
+        outcomes_file: str | None = None,  # append every finished episode's outcome here (envs/outcomes.py)
         render_mode: str = "rgb_array",
     ) -> None:
         super().__init__()
@@ -92,6 +94,7 @@ class SuiteEnv(gym.Env, abc.ABC):
             suite.default_episode_length if episode_length is None else episode_length
         )
         self.novel_appearance = bool(novel_appearance)
+        self.outcomes_file = outcomes_file
         if render_mode != "rgb_array":
             raise ValueError(f"render_mode: only 'rgb_array' is supported, got {render_mode!r}")
         self.render_mode = render_mode
@@ -128,7 +131,9 @@ class SuiteEnv(gym.Env, abc.ABC):
         self._done = is_success or truncated
         info: dict[str, Any] = {"is_success": is_success, "task": self.task}
         if self._done:
-            info["final_info"] = {"task": self.task, "is_success": is_success}
+            info["final_info"] = {"task": self.task, "is_success": is_success, **self._final_info(is_success)}
+            if self.outcomes_file is not None:
+                append_outcome(self.outcomes_file, {**info["final_info"], "sim_seed": self.scene_seed})
         return self._observation(), float(reward), is_success, truncated, info
 
     def render(self) -> np.ndarray:
@@ -183,6 +188,10 @@ class SuiteEnv(gym.Env, abc.ABC):
     @abc.abstractmethod
     def _simulate(self, action: np.ndarray) -> tuple[float, bool]:
         """Apply one checked (A,) float64 action for one control step -> (reward, success)."""
+
+    def _final_info(self, is_success: bool) -> dict[str, Any]:
+        """Outcomes besides success that the episode's last step reports (none by default)."""
+        return {}
 
     @abc.abstractmethod
     def _make_renderer(self) -> SlotRenderer:

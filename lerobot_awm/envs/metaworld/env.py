@@ -8,7 +8,9 @@ Differences from LeRobot's own `metaworld` env, and why:
 - every observation carries the per-object slots of `lerobot_awm.objects` (gripper, object, second object,
   goal): class ids, poses, and boxes from a segmentation render;
 - seeds are mapped into disjoint simulator-seed ranges for recording ("train") and evaluation ("eval");
-- an optional novel appearance recolours the objects and the table with flat colours never used in training.
+- an optional novel appearance recolours the objects and the table with flat colours never used in training;
+- goal-choice tasks (`push-blue`, ...) draw a second goal marker, so that only the instruction names the goal
+  (`goal_choice.py`); their episodes report `did_other_task` in `final_info`.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from metaworld.env_dict import ALL_V3_ENVIRONMENTS, ML1_args_kwargs
 
 from lerobot_awm.envs.env import SuiteEnv
 from lerobot_awm.envs.fast_render import FreeCamera, SlotRenderer, geom_slots, paint, subtree_geoms
+from lerobot_awm.envs.metaworld import goal_choice
 from lerobot_awm.envs.metaworld.tasks import NUM_SLOTS, SUITE
 from lerobot_awm.objects import POSE_DIM
 
@@ -66,6 +69,10 @@ class MetaWorldEnv(SuiteEnv):
         # Built on first reset: a vector env builds all its tasks' envs up front but runs one task at a time.
         self._sim = None
         self._raw: np.ndarray | None = None  # (39,) Meta-World state: hand, gripper, objects, previous, goal
+        spec = self.spec_task
+        self._choice = None if spec.goal_choice is None else goal_choice.scene_for(spec.env_name)
+        self._other_goal: np.ndarray | None = None  # (3,) the marker a goal-choice task must not use
+        self._reached_other_goal = False
 
     @property
     def privileged_state(self) -> np.ndarray:
@@ -86,7 +93,10 @@ class MetaWorldEnv(SuiteEnv):
         if self._sim is not None:
             return
         spec = self.spec_task
-        sim = ALL_V3_ENVIRONMENTS[spec.env_name]()
+        env_class = ALL_V3_ENVIRONMENTS[spec.env_name]
+        sim = (env_class if self._choice is None else goal_choice.with_second_marker(env_class))()
+        if self._choice is not None:
+            goal_choice.widen_goal_space(sim)
         # What MT1 + set_task do, minus sampling 50 goals up front: goal in the observation (the experts read
         # it), and a fresh layout from the env's seeded RNG at every reset.
         sim._partially_observable = False
@@ -106,6 +116,8 @@ class MetaWorldEnv(SuiteEnv):
         for s in range(model.nsite):
             if model.site(s).name == spec.goal_site:
                 self._site_slot[s] = NUM_SLOTS - 1
+            elif model.site(s).name == goal_choice.OTHER_GOAL_SITE:
+                self._site_slot[s] = 2
             else:
                 model.site_group[s] = _HIDDEN_GROUP  # helper markers (handle starts, peg ends, ...)
         hidden = [model.body(name).id for name in OUT_OF_VIEW_BODIES]
@@ -127,10 +139,25 @@ class MetaWorldEnv(SuiteEnv):
             paint(model, self._novel_table_geoms, NOVEL_TABLE_COLOURS[rng.integers(len(NOVEL_TABLE_COLOURS))])
         self._sim.seed(self.scene_seed)
         self._raw, _ = self._sim.reset()
+        if self._choice is not None:
+            self._other_goal = goal_choice.place_markers(
+                self._sim, self._choice, self.scene_seed, self.spec_task.goal_choice
+            )
+            self._raw[36:39] = self._sim._target_pos  # the instructed goal, as the next steps will report it
+            self._reached_other_goal = False
 
     def _simulate(self, action: np.ndarray) -> tuple[float, bool]:
         self._raw, reward, _, _, mw_info = self._sim.step(action.astype(np.float32))
+        if self._choice is not None:
+            at_other = goal_choice.at_goal(self._sim, self._raw, self._choice, self._other_goal)
+            self._reached_other_goal |= at_other
         return reward, bool(mw_info["success"])
+
+    def _final_info(self, is_success: bool) -> dict[str, Any]:
+        if self._choice is None:
+            return {}
+        # Ever at the other goal and never at the instructed one: the instruction was not followed.
+        return {"did_other_task": bool(self._reached_other_goal and not is_success)}
 
     # ---- observation -------------------------------------------------------------------------------------
 
@@ -158,7 +185,10 @@ class MetaWorldEnv(SuiteEnv):
         if self._object_bodies[0] is not None:
             poses[1, :3] = raw[4:7]  # Meta-World's task point of the object (e.g. the handle of a drawer)
             poses[1, 3:] = data.xquat[self._object_bodies[0]]
-        if self._object_bodies[1] is not None:
+        if self._other_goal is not None:
+            poses[2, :3] = self._other_goal
+            poses[2, 3:] = _IDENTITY_QUAT
+        elif self._object_bodies[1] is not None:
             site = self.spec_task.second_object_site
             poses[2, :3] = data.site(site).xpos if site else data.xpos[self._object_bodies[1]]
             poses[2, 3:] = data.xquat[self._object_bodies[1]]

@@ -14,6 +14,11 @@ from pathlib import Path
 from lerobot_awm.envs.suites import Suite, SuiteTask
 
 NUM_SLOTS = 4  # gripper, object, second object, goal
+# Goal-choice scenes draw two goal markers of these colours; the task names the one to use.
+GOAL_COLOURS: dict[str, tuple[float, float, float, float]] = {
+    "blue": (0.1, 0.3, 0.95, 1.0),
+    "green": (0.1, 0.75, 0.15, 1.0),  # not red: the puck is
+}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -23,9 +28,29 @@ class MetaWorldTask(SuiteTask):
     objects: tuple[tuple[str, str] | None, tuple[str, str] | None]  # (class, root body) of object slots 1, 2
     second_object_site: str | None  # site giving the second object's position (its body origin is off-centre)
     goal_site: str | None  # site drawn as the goal marker; None: no marker is drawn
+    # The instructed marker (a GOAL_COLOURS name) of a goal-choice scene; the other marker takes slot 2, of
+    # class "goal" too (checkpoints size their class embeddings by the vocabulary, so it is not extended),
+    # and slot 3 is always the instructed one. None: an ordinary Meta-World scene with one goal.
+    goal_choice: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.goal_choice is not None:
+            if self.goal_choice not in GOAL_COLOURS:
+                raise ValueError(f"{self.name}: goal_choice must be one of {sorted(GOAL_COLOURS)}")
+            if self.objects[1] is not None or self.goal_site is None:
+                raise ValueError(f"{self.name}: a goal-choice task keeps slot 2 for the other goal marker")
 
     def slot_names(self) -> tuple[str | None, ...]:
+        if self.goal_choice is not None:
+            return ("gripper", self.objects[0][0] if self.objects[0] else None, "goal", "goal")
         return ("gripper", *(o[0] if o else None for o in self.objects), "goal")
+
+    @property
+    def other_goal_colour(self) -> str | None:
+        """The colour of the marker a goal-choice task must not use."""
+        if self.goal_choice is None:
+            return None
+        return next(colour for colour in GOAL_COLOURS if colour != self.goal_choice)
 
 
 def _load() -> tuple[dict[str, MetaWorldTask], dict[str, tuple[str, ...]]]:
@@ -38,6 +63,7 @@ def _load() -> tuple[dict[str, MetaWorldTask], dict[str, tuple[str, ...]]]:
             objects=tuple(tuple(o) if o else None for o in t["objects"]),
             second_object_site=t.get("second_object_site"),
             goal_site=t["goal_site"],
+            goal_choice=t.get("goal_choice"),
             train_instructions=tuple(t["train"]),
             heldout_instructions=tuple(t["heldout"]),
         )

@@ -1,0 +1,75 @@
+"""Per-episode outcomes of an evaluation beyond success, which lerobot-eval does not record.
+
+`lerobot-eval --env.type=awm_metaworld --env.task=goal-choice6 --env.outcomes_file=F ...` makes every env
+append one JSON line per finished episode to F (task, scene seed, success, and for goal-choice tasks whether
+the episode went to the goal the instruction did not name); then
+
+    python -m lerobot_awm.envs.outcomes F
+
+prints per task the share of episodes that succeeded, did the other task, or neither. Lines are appended with
+one write each, so the envs of an async vector env (separate processes) can share the file. lerobot-eval runs
+whole batches of `eval.batch_size` episodes and keeps the first `n_episodes`: the file holds every episode
+run, so choose `n_episodes` a multiple of the batch size to count the same episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from collections import defaultdict
+from pathlib import Path
+
+
+def append_outcome(path: str | os.PathLike, outcome: dict) -> None:
+    """Append `outcome` as one JSON line (a single write, safe beside other processes appending)."""
+    line = (json.dumps(outcome, sort_keys=True) + "\n").encode()
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, line)
+    finally:
+        os.close(fd)
+
+
+def summarize(path: str | os.PathLike) -> dict[str, dict[str, float]]:
+    """{task: {episodes, success, did_other_task, neither}} (shares of that task's episodes)."""
+    counts: dict[str, dict[str, int]] = defaultdict(
+        lambda: {"episodes": 0, "success": 0, "did_other_task": 0}
+    )
+    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
+        try:
+            outcome = json.loads(line)
+            task, success = outcome["task"], bool(outcome["is_success"])
+        except (json.JSONDecodeError, KeyError, TypeError) as error:
+            raise ValueError(
+                f"{path}, line {number}: expected a JSON outcome with task and is_success"
+            ) from error
+        count = counts[task]
+        count["episodes"] += 1
+        count["success"] += success
+        count["did_other_task"] += bool(outcome.get("did_other_task", False))
+    out = {}
+    for task, count in counts.items():
+        n = count["episodes"]
+        out[task] = {
+            "episodes": n,
+            "success": count["success"] / n,
+            "did_other_task": count["did_other_task"] / n,
+            "neither": (n - count["success"] - count["did_other_task"]) / n,
+        }
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m lerobot_awm.envs.outcomes", description=__doc__)
+    parser.add_argument("outcomes_file", type=Path, help="the file given to --env.outcomes_file")
+    args = parser.parse_args(argv)
+    summary = summarize(args.outcomes_file)
+    print(f"{'task':<24} {'episodes':>8} {'success':>8} {'other':>8} {'neither':>8}")
+    for task, row in sorted(summary.items()):
+        shares = " ".join(f"{100 * row[k]:>7.0f}%" for k in ("success", "did_other_task", "neither"))
+        print(f"{task:<24} {row['episodes']:>8} {shares}")
+
+
+if __name__ == "__main__":
+    main()
