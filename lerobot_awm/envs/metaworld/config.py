@@ -25,3 +25,8 @@ class AwmMetaWorldEnv(AwmSuiteConfig):
     episode_length: int = SUITE.default_episode_length  # steps before an episode is truncated, at most 5000
     cameras: str = SUITE.cameras[0]  # comma-separated: "front" and/or "top"
     novel_appearance: bool = False  # flat object and table colours never used in training
+    novel_objects: bool = False  # pucks of shapes, sizes and colours never used in training
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {**super().gym_kwargs, "novel_objects": self.novel_objects}

@@ -1,0 +1,150 @@
+"""Object instances and `novel_objects`: held-out pucks never drawn for training, resting on the table, boxed
+by the segmentation, and handled by the experts (issue 12)."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np
+import pytest
+
+pytest.importorskip("metaworld")
+
+from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
+from lerobot_awm.envs.metaworld.env import MetaWorldEnv
+from lerobot_awm.envs.metaworld.expert import MetaWorldExpert
+from lerobot_awm.envs.metaworld.object_instances import PUCKS, choose
+from lerobot_awm.envs.suites import sim_seed
+
+HELDOUT = [p for p in PUCKS if p.heldout]
+
+
+def _seed_showing(name: str, split: str, novel: bool) -> int:
+    """The first user seed of `split` whose scene draws the instance `name`."""
+    return next(s for s in range(10_000) if choose(sim_seed(s, split), novel).name == name)
+
+
+def test_a_fifth_of_the_instances_is_held_out_and_never_drawn_for_training():
+    assert len(HELDOUT) / len(PUCKS) >= 0.2
+    assert len({p.name for p in PUCKS}) == len(PUCKS)
+    training = {choose(sim_seed(s, "train"), novel=False).name for s in range(300)}
+    assert training == {p.name for p in PUCKS if not p.heldout}  # every training instance, no held-out one
+    novel = {choose(sim_seed(s, "eval"), novel=True).name for s in range(100)}
+    assert novel == {p.name for p in HELDOUT}
+    # Held-out instances differ from every training one in colour and in shape or size.
+    for held in HELDOUT:
+        for seen in (p for p in PUCKS if not p.heldout):
+            assert held.rgb != seen.rgb and (held.shape, held.size) != (seen.shape, seen.size)
+
+
+def test_a_scene_does_not_depend_on_the_episodes_before_it():
+    fresh, used = MetaWorldEnv("push", render_size=32), MetaWorldEnv("push", render_size=32)
+    try:
+        for seed in range(6):  # several instances of other heights first
+            used.reset(seed=seed)
+        first, again = fresh.reset(seed=9)[0], used.reset(seed=9)[0]
+        for key in ("objects.pose", "agent_pos"):
+            np.testing.assert_array_equal(first[key], again[key])
+        np.testing.assert_array_equal(first["pixels"]["front"], again["pixels"]["front"])
+    finally:
+        fresh.close()
+        used.close()
+
+
+def test_the_same_scene_with_novel_objects_changes_only_the_object():
+    plain, novel = (MetaWorldEnv("push", render_size=64, novel_objects=flag) for flag in (False, True))
+    try:
+        seed = _seed_showing(HELDOUT[0].name, "eval", novel=True)
+        p, _ = plain.reset(seed=seed)
+        n, _ = novel.reset(seed=seed)
+        assert novel.object_instance.heldout and not plain.object_instance.heldout
+        np.testing.assert_array_equal(p["agent_pos"], n["agent_pos"])
+        np.testing.assert_allclose(p["objects.pose"][1, :2], n["objects.pose"][1, :2])  # same place
+        # The same goal (push puts its height at the object's centre, which the instance changes).
+        np.testing.assert_allclose(p["objects.pose"][3], n["objects.pose"][3], atol=0.01)
+        assert not np.array_equal(p["pixels"]["front"], n["pixels"]["front"])
+        assert plain.task_description == novel.task_description
+    finally:
+        plain.close()
+        novel.close()
+
+
+@pytest.mark.parametrize("instance", PUCKS, ids=lambda p: p.name.replace(" ", "-"))
+def test_every_instance_rests_on_the_table_inside_its_box(instance):
+    """The same scene with a training and a held-out instance: every pixel that differs lies in the two
+    objects' boxes (or the goal marker's: push sets the goal's height to the object's centre), and each
+    object box holds changed pixels; then the object stays at rest on the table."""
+    seed = _seed_showing(instance.name, "eval", instance.heldout)
+    envs = [
+        MetaWorldEnv("push", render_size=128, cameras="front,top", novel_objects=f) for f in (False, True)
+    ]
+    try:
+        observations = [env.reset(seed=seed)[0] for env in envs]
+        assert instance in (envs[0].object_instance, envs[1].object_instance)
+        for camera in ("front", "top"):
+            images = [obs["pixels"][camera].astype(int) for obs in observations]
+            changed = np.abs(images[0] - images[1]).max(-1) > 30  # (S, S)
+            inside = np.zeros_like(changed)
+            for obs in observations:
+                for slot in (1, 3):  # the object, the goal
+                    box = obs[f"objects.box.{camera}"][slot] * changed.shape[0]
+                    x0, y0, x1, y1 = np.round(box).astype(int)
+                    assert x1 > x0 and y1 > y0, (camera, slot)
+                    assert slot == 3 or changed[y0:y1, x0:x1].any(), camera
+                    inside[max(y0 - 1, 0) : y1 + 1, max(x0 - 1, 0) : x1 + 1] = True
+            assert not (changed & ~inside).any(), camera
+        env = envs[int(instance.heldout)]
+        for _ in range(15):  # the hand stays up; the object must neither sink nor jump
+            obs, *_ = env.step(np.zeros(4, dtype=np.float32))
+        assert obs["objects.pose"][1, 2] == pytest.approx(instance.half_height, abs=2e-3)
+    finally:
+        for env in envs:
+            env.close()
+
+
+@pytest.mark.parametrize("task", ["push", "pick-place"])
+def test_expert_handles_held_out_instances(task):
+    env = MetaWorldEnv(task, render_size=32, novel_objects=True)
+    expert = MetaWorldExpert(env)
+    try:
+        for held in HELDOUT:
+            env.reset(seed=_seed_showing(held.name, "eval", novel=True))
+            expert.reset()
+            while True:
+                _, _, terminated, truncated, info = env.step(expert.act())
+                if terminated or truncated:
+                    break
+            assert info["is_success"], (task, held.name)
+    finally:
+        env.close()
+
+
+def test_env_config_passes_novel_objects_and_tasks_without_a_puck_ignore_it():
+    assert AwmMetaWorldEnv(task="push", novel_objects=True).gym_kwargs["novel_objects"] is True
+    env = MetaWorldEnv("drawer-close", render_size=32, novel_objects=True)
+    try:
+        env.reset(seed=0)
+        assert env.object_instance is None
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["push", "pick-place", "push-blue", "pick-place-green"])
+def test_expert_succeeds_on_nine_of_ten_novel_object_scenes(task):
+    env = MetaWorldEnv(task, render_size=32, novel_objects=True)
+    expert = MetaWorldExpert(env)
+    successes = 0
+    try:
+        for seed in range(20):
+            env.reset(seed=seed)
+            expert.reset()
+            while True:
+                _, _, terminated, truncated, info = env.step(expert.act())
+                if terminated or truncated:
+                    break
+            successes += info["is_success"]
+    finally:
+        env.close()
+    assert successes >= 18
