@@ -1,11 +1,13 @@
-"""The goal-choice suite (`metaworld:goal-choice6`): its scripted experts on test scenes, and its env speed
-against the ordinary Meta-World task of the same scene. All numbers come from this one run on this machine.
+"""The goal-choice suite (`metaworld:goal-choice6`) and held-out objects (`novel_objects`): the scripted
+experts on test scenes, and env speed against the ordinary Meta-World task of the same scene. All numbers
+come from this one run on this machine.
 
-    MUJOCO_GL=egl python benchmarks/bench_goal_choice.py [--episodes 50] [--steps 150]
+    MUJOCO_GL=egl python benchmarks/bench_goal_choice_objects.py [--episodes 50] [--steps 150]
 
 Rows: per task, the expert's success and "did the other task" over `--episodes` test scenes (lerobot-eval's
-seeds 0..N-1 of `seed_split=eval`); per scene family, steps per second of the goal-choice env and of the
-ordinary one (128 px, one camera, annotations on), and their ratio.
+seeds 0..N-1 of `seed_split=eval`), with the training instances and with the held-out ones; per scene
+family, steps per second of the goal-choice env and of the ordinary one (128 px, one camera, annotations
+on), and their ratio.
 """
 
 from __future__ import annotations
@@ -24,9 +26,9 @@ from lerobot_awm.envs.metaworld.expert import MetaWorldExpert
 from lerobot_awm.envs.metaworld.tasks import SUITES
 
 
-def expert_outcomes(task: str, episodes: int) -> tuple[float, float, float]:
+def expert_outcomes(task: str, episodes: int, novel_objects: bool) -> tuple[float, float, float]:
     """(success, did the other task, mean episode length) of the expert over test scenes 0..episodes-1."""
-    env = MetaWorldEnv(task, render_size=64)
+    env = MetaWorldEnv(task, render_size=64, novel_objects=novel_objects)
     expert = MetaWorldExpert(env)
     successes, others, lengths = 0, 0, []
     try:
@@ -40,7 +42,7 @@ def expert_outcomes(task: str, episodes: int) -> tuple[float, float, float]:
                 if terminated or truncated:
                     break
             successes += info["final_info"]["is_success"]
-            others += info["final_info"]["did_other_task"]
+            others += info["final_info"].get("did_other_task", False)
             lengths.append(steps)
     finally:
         env.close()
@@ -73,10 +75,12 @@ def main() -> None:
 
     tasks = SUITES["goal-choice6"]
     print(f"expert on {args.episodes} test scenes per task")
-    print(f"{'task':<18} {'success':>8} {'other':>8} {'steps':>6}")
-    for task in tasks:
-        success, other, length = expert_outcomes(task, args.episodes)
-        print(f"{task:<18} {100 * success:>7.0f}% {100 * other:>7.0f}% {length:>6.0f}")
+    print(f"{'task':<18} {'objects':<9} {'success':>8} {'other':>8} {'steps':>6}")
+    for task in ["push", "pick-place", *tasks]:
+        for novel in (False, True):
+            success, other, length = expert_outcomes(task, args.episodes, novel)
+            objects = "held-out" if novel else "training"
+            print(f"{task:<18} {objects:<9} {100 * success:>7.0f}% {100 * other:>7.0f}% {length:>6.0f}")
 
     print(f"\nenv speed, 128 px, {args.steps} steps (steps/s)")
     print(f"{'family':<12} {'goal-choice':>12} {'ordinary':>9} {'ratio':>6}")
