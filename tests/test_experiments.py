@@ -81,6 +81,13 @@ class FakeCLIs:
             out = Path(flags["output_dir"])
             out.mkdir(parents=True)
             (out / "eval_info.json").write_text(json.dumps({"per_task": per_task}))
+            with open(flags["env.outcomes_file"], "a") as outcomes:  # what the suites' envs append
+                for entry in per_task:
+                    for i, success in enumerate(entry["metrics"]["successes"]):
+                        outcome = {"task": entry["task_group"], "is_success": success}
+                        if entry["task_group"].endswith(("-blue", "-green")):
+                            outcome["did_other_task"] = not success and i % 2 == 0
+                        outcomes.write(json.dumps(outcome) + "\n")
         return 1.5
 
 
@@ -197,6 +204,22 @@ def test_a_run_limited_to_one_dataset_runs_only_its_cells(tmp_path):
     assert len(cells) == 3 * 2
     with pytest.raises(ValueError, match=r"\['metaworld:nope'\] are not suite specs"):
         runner(tmp_path, FakeCLIs(), datasets=datasets).run(None, ["metaworld:nope"])
+
+
+def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):
+    choice = [{"suite_spec": "metaworld:reach-blue,reach-green", "episodes_per_task": 2, "render_size": 32}]
+    runner(tmp_path, FakeCLIs(), datasets=choice, seeds=[0], budgets=[2]).run()
+    results = json.loads((tmp_path / "results" / "tiny.json").read_text())
+    for cell in results["cells"].values():
+        assert set(cell["did_other_task"]) == {"reach-blue", "reach-green"}
+        for task, other in cell["did_other_task"].items():
+            successes = cell["successes"][task]
+            assert len(other) == 5 and not any(o and s for o, s in zip(other, successes, strict=True))
+    assert "(other task " in markdown(results)
+    (tmp_path / "plain").mkdir()
+    ordinary = runner(tmp_path / "plain", FakeCLIs(), seeds=[0], budgets=[2])
+    ordinary.run()
+    assert all("did_other_task" not in c for c in ordinary.results["cells"].values())
 
 
 def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path):

@@ -24,11 +24,37 @@ from pathlib import Path
 def append_outcome(path: str | os.PathLike, outcome: dict) -> None:
     """Append `outcome` as one JSON line (a single write, safe beside other processes appending)."""
     line = (json.dumps(outcome, sort_keys=True) + "\n").encode()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)  # lerobot-eval creates its output folder late
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
         os.write(fd, line)
     finally:
         os.close(fd)
+
+
+def read_other_task(path: str | os.PathLike) -> dict[str, list[int]] | None:
+    """Per task, the 0/1 "did the other task" of each episode in the order they ended; None when the file is
+    absent or its tasks have no other task (ordinary scenes)."""
+    if not Path(path).exists():
+        return None
+    per_task: dict[str, list[int]] = defaultdict(list)
+    for outcome in _outcomes(path):
+        if "did_other_task" in outcome:
+            per_task[outcome["task"]].append(int(bool(outcome["did_other_task"])))
+    return dict(per_task) or None
+
+
+def _outcomes(path: str | os.PathLike) -> list[dict]:
+    outcomes = []
+    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
+        try:
+            outcome = json.loads(line)
+        except json.JSONDecodeError:
+            outcome = None
+        if not isinstance(outcome, dict) or not {"task", "is_success"} <= outcome.keys():
+            raise ValueError(f"{path}, line {number}: expected a JSON outcome with task and is_success")
+        outcomes.append(outcome)
+    return outcomes
 
 
 def summarize(path: str | os.PathLike) -> dict[str, dict[str, float]]:

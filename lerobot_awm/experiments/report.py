@@ -114,8 +114,18 @@ def markdown(results: dict) -> str:
                 delta = entry.get("difference_vs_" + reference)
                 delta_text = f"{_percent(delta['mean'])} {_interval(delta)}" if delta else "—"
                 per_seed = ", ".join(_percent(v) for v in overall["per_seed"])
+                success = _percent(overall["mean"])
+                other = [
+                    s
+                    for c in results["cells"].values()
+                    if (c["row"], c["dataset"], c["budget"]) == (row["name"], key, budget)
+                    for per_task in c.get("did_other_task", {}).values()
+                    for s in per_task
+                ]
+                if other:  # goal-choice scenes: how often the policy did the task it was not asked for
+                    success += f" (other task {_percent(float(np.mean(other)))})"
                 lines.append(
-                    f"| {row['name']} | {_percent(overall['mean'])} | {_percent(overall['std_over_seeds'])} "
+                    f"| {row['name']} | {success} | {_percent(overall['std_over_seeds'])} "
                     f"| {_interval(overall)} | {per_seed} | {delta_text} | {entry['train_s_per_step']:.2f} |"
                 )
     return "\n".join(lines) + "\n"

@@ -23,12 +23,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 from lerobot_awm import frame_cache
+from lerobot_awm.envs.outcomes import read_other_task
 from lerobot_awm.files import write_json_atomically
 
 from .spec import FIRST_SCENE_SEED, Dataset, Experiment, Row
 
 ENV_TYPES = {"metaworld": "awm_metaworld", "aloha": "awm_aloha"}
 RESULTS_VERSION = 1
+OUTCOMES_FILE = "outcomes.jsonl"  # per-episode outcomes the suites' envs append (lerobot_awm.envs.outcomes)
 
 
 def cell_key(row: Row, dataset: Dataset, seed: int, budget: int) -> str:
@@ -211,6 +213,7 @@ class ExperimentRunner:
                     self.eval_command(row, dataset, checkpoint, eval_dir), run_dir / f"eval_{budget}.log"
                 )
                 successes = read_successes(eval_dir / "eval_info.json")
+                other_task = read_other_task(eval_dir / OUTCOMES_FILE)
                 self.results["cells"][cell_key(row, dataset, seed, budget)] = {
                     "row": row.name,
                     "policy": row.policy,
@@ -222,6 +225,7 @@ class ExperimentRunner:
                     "budget": budget,
                     "successes": successes,
                     "success_rate": _rate(successes),
+                    **({"did_other_task": other_task} if other_task else {}),
                     "train_s": train["train_s"],
                     "train_s_per_step": train["train_s"] / max(self.experiment.budgets),
                     # Runs recorded before the frame cache existed read through LeRobot's reader.
@@ -328,6 +332,7 @@ class ExperimentRunner:
             "--eval.use_async_envs=false",
             f"--seed={FIRST_SCENE_SEED}",
             f"--output_dir={eval_dir}",
+            f"--env.outcomes_file={eval_dir / OUTCOMES_FILE}",
             *row.eval_flags,
         ]
         return command + ([f"--env.task={tasks}"] if tasks else [])
