@@ -57,10 +57,15 @@ class FakeCLIs:
             (root / "meta").mkdir(parents=True)
             (root / "meta" / "info.json").write_text("{}")
         elif command[0].endswith("lerobot-train"):
+            aligned = "policy.global_alignment" not in flags and flags["policy.type"] == "awm_vla"
+            config = {"type": flags["policy.type"], "global_alignment": aligned, "object_alignment": False}
             for step in range(int(flags["save_freq"]), int(flags["steps"]) + 1, int(flags["save_freq"])):
-                (Path(flags["output_dir"]) / "checkpoints" / f"{step:06d}" / "pretrained_model").mkdir(
-                    parents=True
-                )
+                checkpoint = Path(flags["output_dir"]) / "checkpoints" / f"{step:06d}" / "pretrained_model"
+                checkpoint.mkdir(parents=True)
+                (checkpoint / "config.json").write_text(json.dumps(config))
+        elif command[1:3] == ["-m", "lerobot_awm.diagnose"]:
+            report = {"align_cosine": 0.9, "align_cosine_current_frame": 0.7, "align_cosine_shuffled": 0.5}
+            Path(flags["out"]).write_text(json.dumps({**report, "frames": int(flags["frames"])}))
         elif command[0].endswith("lerobot-eval"):
             # Deterministic outcomes that depend on the checkpoint: the row (flags) and the budget.
             checkpoint = flags["policy.path"]
@@ -123,6 +128,7 @@ def runner(tmp_path: Path, execute, **changes) -> ExperimentRunner:
             "rows[1]",
         ),
         ({"rows": [{"name": "a", "policy": "act", "eval_flags": ["x=1"]}]}, "rows[0].eval_flags"),
+        ({"diagnose_episodes": -1}, "diagnose_episodes"),
         ({"colour": "blue"}, "<keys>"),
     ],
 )
@@ -220,6 +226,30 @@ def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):
     ordinary = runner(tmp_path / "plain", FakeCLIs(), seeds=[0], budgets=[2])
     ordinary.run()
     assert all("did_other_task" not in c for c in ordinary.results["cells"].values())
+
+
+def test_world_model_scores_sit_next_to_success_for_awm_rows_with_alignment(tmp_path):
+    rows = [
+        *SPEC["rows"],
+        {"name": "policy_only", "policy": "awm_vla", "flags": ["--policy.global_alignment=false"]},
+        {"name": "awm_4_steps", "policy": "awm_vla", "trained_as": "awm", "eval_flags": ["--policy.x=1"]},
+    ]
+    fake = FakeCLIs()
+    runner(tmp_path, fake, rows=rows, seeds=[0], budgets=[2, 4], diagnose_episodes=3).run()
+    cells = json.loads((tmp_path / "results" / "tiny.json").read_text())["cells"]
+    scored = {(c["row"], c["budget"]) for c in cells.values() if "world_model" in c}
+    assert scored == {("awm", 2), ("awm", 4)}
+    world = next(c["world_model"] for c in cells.values() if "world_model" in c)
+    assert world["align_cosine"] == 0.9 and world["direction_cosine"] is None
+    recordings = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.envs.recording"]]
+    assert len(recordings) == 2  # the training data, then the held-out episodes once
+    heldout = recordings[1]
+    assert heldout[heldout.index("--seed") + 1] == "100000"
+    assert heldout[heldout.index("--episodes-per-task") + 1] == "3"
+    diagnoses = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.diagnose"]]
+    assert len(diagnoses) == 2 and all(any(a.startswith("--dataset-root=") for a in c) for c in diagnoses)
+    table = markdown(json.loads((tmp_path / "results" / "tiny.json").read_text()))
+    assert "World model" in table and "| awm | 1 | +0.200 | +0.400 |" in table
 
 
 def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path):

@@ -128,7 +128,53 @@ def markdown(results: dict) -> str:
                     f"| {row['name']} | {success} | {_percent(overall['std_over_seeds'])} "
                     f"| {_interval(overall)} | {per_seed} | {delta_text} | {entry['train_s_per_step']:.2f} |"
                 )
+            lines += _world_model_table(results, key, budget)
     return "\n".join(lines) + "\n"
+
+
+def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str]:
+    """Diagnose's scores of the rows that have them (mean over seeds), each against the baseline it must
+    beat: a world model that predicts the future has positive gaps and a position ratio below 1."""
+    by_row: dict[str, list[dict]] = {}
+    for cell in results["cells"].values():
+        if (cell["dataset"], cell["budget"]) == (dataset_key, budget) and "world_model" in cell:
+            by_row.setdefault(cell["row"], []).append(cell["world_model"])
+    if not by_row:
+        return []
+
+    def mean(scores: list[dict], value) -> str:
+        values = [v for v in (value(s) for s in scores) if v is not None]
+        return f"{np.mean(values):+.3f}" if values else "—"
+
+    def gap(a: str, b: str):
+        return lambda s: None if s.get(a) is None or s.get(b) is None else s[a] - s[b]
+
+    def ratio(a: str, b: str):
+        return lambda s: None if s.get(a) is None or not s.get(b) else s[a] / s[b]
+
+    episodes = results["experiment"].get("diagnose_episodes")
+    lines = [
+        "",
+        f"World model (`lerobot_awm.diagnose`, {episodes} held-out expert episodes per task, mean over "
+        "seeds): cosine of the future tokens with the future frame's target minus that with the current "
+        "frame's and with another sample's; object cosine minus shuffled; future position error / slot-mean "
+        "error (< 1 beats the baseline); 'moves or not' accuracy minus the majority; direction cosine.",
+        "",
+        "| row | seeds | future − current | future − shuffled | objects − shuffled | position / slot mean "
+        "| moves − majority | direction |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row, scores in by_row.items():
+        lines.append(
+            f"| {row} | {len(scores)} "
+            f"| {mean(scores, gap('align_cosine', 'align_cosine_current_frame'))} "
+            f"| {mean(scores, gap('align_cosine', 'align_cosine_shuffled'))} "
+            f"| {mean(scores, gap('obj_cosine', 'obj_cosine_shuffled'))} "
+            f"| {mean(scores, ratio('position_error_future_m', 'position_error_future_slot_mean_m'))} "
+            f"| {mean(scores, gap('moving_object_accuracy', 'moving_object_majority_baseline'))} "
+            f"| {mean(scores, lambda s: s.get('direction_cosine'))} |"
+        )
+    return lines
 
 
 def readme_section(document: str, results: dict, results_path: str) -> str:

@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import MISSING, fields
 from pathlib import Path
 
 from lerobot_awm import frame_cache
@@ -30,6 +31,21 @@ from .spec import FIRST_SCENE_SEED, Dataset, Experiment, Row
 
 ENV_TYPES = {"metaworld": "awm_metaworld", "aloha": "awm_aloha"}
 RESULTS_VERSION = 1
+DIAGNOSE_FIRST_SEED = 100_000  # recorder seeds of the held-out episodes: beyond every training attempt
+DIAGNOSE_FRAMES = 256
+# What a cell keeps of diagnose's report: the world model's scores next to the policy's success.
+WORLD_MODEL_METRICS = (
+    "align_cosine",
+    "align_cosine_current_frame",
+    "align_cosine_shuffled",
+    "obj_cosine",
+    "obj_cosine_shuffled",
+    "position_error_future_m",
+    "position_error_future_slot_mean_m",
+    "moving_object_accuracy",
+    "moving_object_majority_baseline",
+    "direction_cosine",
+)
 OUTCOMES_FILE = "outcomes.jsonl"  # per-episode outcomes the suites' envs append (lerobot_awm.envs.outcomes)
 
 
@@ -128,8 +144,12 @@ class ExperimentRunner:
             }
         results = json.loads(self.results_path.read_text())
         recorded = results.get("experiment", {})
-        # Rows may be added to an experiment; anything that changes what a cell means may not.
-        fixed = [k for k in spec if k not in ("rows", "notes") and recorded.get(k) != spec[k]]
+        # Rows may be added to an experiment; anything that changes what a cell means may not. A field that
+        # results written before it existed lack had its default then.
+        defaults = {f.name: f.default for f in fields(Experiment) if f.default is not MISSING}
+        fixed = [
+            k for k in spec if k not in ("rows", "notes") and recorded.get(k, defaults.get(k)) != spec[k]
+        ]
         before = {row["name"]: row for row in recorded.get("rows", [])}
         fixed += [f"rows[{row['name']}]" for row in spec["rows"] if before.get(row["name"], row) != row]
         if results.get("version") != RESULTS_VERSION or fixed:
@@ -226,6 +246,7 @@ class ExperimentRunner:
                     "successes": successes,
                     "success_rate": _rate(successes),
                     **({"did_other_task": other_task} if other_task else {}),
+                    **self.world_model(row, dataset, checkpoint, run_dir / f"diagnose_{budget}.json"),
                     "train_s": train["train_s"],
                     "train_s_per_step": train["train_s"] / max(self.experiment.budgets),
                     # Runs recorded before the frame cache existed read through LeRobot's reader.
@@ -238,14 +259,38 @@ class ExperimentRunner:
                 self._save()
         return self.results
 
+    def world_model(self, row: Row, dataset: Dataset, checkpoint: Path, report_path: Path) -> dict:
+        """{"world_model": diagnose's scores} for an awm_vla checkpoint trained with alignment when the
+        experiment asks for them; {} otherwise (other policies, policy-only, re-evaluated checkpoints)."""
+        if not self.experiment.diagnose_episodes or row.policy != "awm_vla" or row.trained_as:
+            return {}
+        config = json.loads((checkpoint / "config.json").read_text())
+        if not (config.get("global_alignment") or config.get("object_alignment")):
+            return {}
+        heldout = self.dataset_root(dataset, heldout=True)
+        self.log(f"== diagnose {row.name} {dataset.suite_spec} {checkpoint.parent.name}")
+        command = [
+            str(self.bin_dir / "python"),
+            "-m",
+            "lerobot_awm.diagnose",
+            f"--policy-path={checkpoint}",
+            f"--dataset-root={heldout}",
+            f"--frames={DIAGNOSE_FRAMES}",
+            f"--out={report_path}",
+        ]
+        self.execute(command, report_path.with_suffix(".log"))
+        report = json.loads(report_path.read_text())
+        return {"world_model": {key: report.get(key) for key in WORLD_MODEL_METRICS}}
+
     # --- the CLI calls -------------------------------------------------------------------------------------
 
-    def dataset_root(self, dataset: Dataset) -> Path:
-        root = self.work_dir / "data" / _slug(dataset.key)
+    def dataset_root(self, dataset: Dataset, heldout: bool = False) -> Path:
+        """The training dataset, or (`heldout`) `diagnose_episodes` expert episodes per task from other
+        scenes, recorded on first use."""
+        root = self.work_dir / "data" / (_slug(dataset.key) + ("_heldout" if heldout else ""))
+        episodes = self.experiment.diagnose_episodes if heldout else dataset.episodes_per_task
         if not (root / "meta" / "info.json").is_file():
-            self.log(
-                f"== recording {dataset.episodes_per_task} expert episodes per task of {dataset.suite_spec}"
-            )
+            self.log(f"== recording {episodes} expert episodes per task of {dataset.suite_spec}")
             shutil.rmtree(
                 root, ignore_errors=True
             )  # the recorder writes atomically; a stale tree is leftover
@@ -257,13 +302,14 @@ class ExperimentRunner:
                     "--suite",
                     dataset.suite_spec,
                     "--episodes-per-task",
-                    str(dataset.episodes_per_task),
+                    str(episodes),
                     "--root",
                     str(root),
                     "--repo-id",
-                    f"local/{_slug(dataset.key)}",
+                    f"local/{root.name}",
                     "--render-size",
                     str(dataset.render_size),
+                    *(["--seed", str(DIAGNOSE_FIRST_SEED)] if heldout else []),
                 ],
                 root.with_suffix(".log"),
             )

@@ -67,6 +67,9 @@ class Experiment:
     scenes: str = "test"  # "test" (reported results) or "validation" (choosing settings)
     instruction_split: str = "heldout"
     num_workers: int = 2
+    # Held-out expert episodes per task on which `lerobot_awm.diagnose` scores the world model of every
+    # awm_vla checkpoint with alignment, next to its success (0: not scored).
+    diagnose_episodes: int = 0
     notes: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -224,4 +227,6 @@ def load_experiment(path: str | Path) -> Experiment:
     for key in ("batch_size", "eval_episodes"):
         value = getattr(experiment, key)
         _require(isinstance(value, int) and value >= 1, key, "a positive integer", value)
+    value = experiment.diagnose_episodes
+    _require(isinstance(value, int) and value >= 0, "diagnose_episodes", "a non-negative integer", value)
     return experiment
