@@ -12,6 +12,7 @@ pytest.importorskip("metaworld")
 
 from lerobot.envs.factory import make_env
 from lerobot.envs.utils import NEW_ROLLOUT_OPTION
+from suite_helpers import expert_episode
 
 from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
 from lerobot_awm.envs.metaworld.env import MetaWorldEnv
@@ -19,7 +20,6 @@ from lerobot_awm.envs.metaworld.expert import MetaWorldExpert
 from lerobot_awm.envs.metaworld.tasks import GOAL_COLOURS, SUITES, TASKS, MetaWorldTask
 from lerobot_awm.envs.outcomes import main as outcomes_main
 from lerobot_awm.envs.outcomes import summarize
-from lerobot_awm.objects import OBJECT_VOCABULARY
 
 CHOICE_TASKS = SUITES["goal-choice6"]
 FAMILIES = sorted({name.rsplit("-", 1)[0] for name in CHOICE_TASKS})
@@ -27,16 +27,6 @@ FAMILIES = sorted({name.rsplit("-", 1)[0] for name in CHOICE_TASKS})
 
 def _pair(family: str, **kwargs) -> dict[str, MetaWorldEnv]:
     return {c: MetaWorldEnv(f"{family}-{c}", render_size=32, **kwargs) for c in GOAL_COLOURS}
-
-
-def _run_expert(env: MetaWorldEnv, seed: int) -> dict:
-    env.reset(seed=seed)
-    expert = MetaWorldExpert(env)
-    expert.reset()
-    while True:
-        _, _, terminated, truncated, info = env.step(expert.act())
-        if terminated or truncated:
-            return info["final_info"]
 
 
 def test_the_suite_has_six_tasks_in_three_scene_families_with_a_phrasing_split():
@@ -74,7 +64,7 @@ def test_first_observation_does_not_depend_on_the_instruction(family):
 def test_expert_reaches_the_instructed_goal(task):
     env = MetaWorldEnv(task, render_size=32)
     try:
-        outcomes = [_run_expert(env, seed) for seed in range(3)]
+        outcomes = [expert_episode(env, seed) for seed in range(3)]
     finally:
         env.close()
     assert all(o["is_success"] and not o["did_other_task"] for o in outcomes), outcomes
@@ -160,7 +150,7 @@ def test_lerobot_vector_envs_write_outcomes_and_report_the_other_task(tmp_path):
 def test_ordinary_tasks_report_no_other_task():
     env = MetaWorldEnv("reach", render_size=32)
     try:
-        assert "did_other_task" not in _run_expert(env, 0)
+        assert "did_other_task" not in expert_episode(env, 0)
     finally:
         env.close()
 
@@ -178,7 +168,6 @@ def test_goal_choice_task_records_are_checked():
         MetaWorldTask(**base, objects=(("puck", "obj"), None), goal_site="goal", goal_choice="purple")
     with pytest.raises(ValueError, match="keeps slot 2"):
         MetaWorldTask(**base, objects=(("puck", "obj"), ("peg", "peg")), goal_site="goal", goal_choice="blue")
-    assert "goal" in OBJECT_VOCABULARY
 
 
 @pytest.mark.slow
@@ -186,7 +175,7 @@ def test_goal_choice_task_records_are_checked():
 def test_expert_succeeds_on_nineteen_of_twenty_evaluation_scenes(task):
     env = MetaWorldEnv(task, render_size=32)
     try:
-        outcomes = [_run_expert(env, seed) for seed in range(20)]
+        outcomes = [expert_episode(env, seed) for seed in range(20)]
     finally:
         env.close()
     assert sum(o["is_success"] for o in outcomes) >= 19

@@ -19,6 +19,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env, make_env_config
 from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, preprocess_observation
 from lerobot.utils.constants import ACTION
+from suite_helpers import expert_episode
 
 import lerobot_awm
 from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
@@ -308,17 +309,8 @@ def test_async_vector_env_builds_in_worker_processes():
 def test_expert_succeeds_on_two_tasks():
     for task in ("reach", "faucet-open"):
         env = _env(task, seed_split="train", render_size=32)
-        expert = MetaWorldExpert(env)
-        successes = 0
         try:
-            for seed in range(10):
-                env.reset(seed=seed)
-                expert.reset()
-                while True:
-                    _, _, terminated, truncated, info = env.step(expert.act())
-                    if terminated or truncated:
-                        break
-                successes += info["is_success"]
+            successes = sum(expert_episode(env, seed)["is_success"] for seed in range(10))
         finally:
             env.close()
         assert successes >= 9, f"{task}: expert succeeded in {successes}/10"

@@ -11,9 +11,10 @@ import pytest
 
 pytest.importorskip("metaworld")
 
+from suite_helpers import expert_episode
+
 from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
 from lerobot_awm.envs.metaworld.env import MetaWorldEnv
-from lerobot_awm.envs.metaworld.expert import MetaWorldExpert
 from lerobot_awm.envs.metaworld.object_instances import PUCKS, choose
 from lerobot_awm.envs.suites import sim_seed
 
@@ -106,16 +107,10 @@ def test_every_instance_rests_on_the_table_inside_its_box(instance):
 @pytest.mark.parametrize("task", ["push", "pick-place"])
 def test_expert_handles_held_out_instances(task):
     env = MetaWorldEnv(task, render_size=32, novel_objects=True)
-    expert = MetaWorldExpert(env)
     try:
         for held in HELDOUT:
-            env.reset(seed=_seed_showing(held.name, "eval", novel=True))
-            expert.reset()
-            while True:
-                _, _, terminated, truncated, info = env.step(expert.act())
-                if terminated or truncated:
-                    break
-            assert info["is_success"], (task, held.name)
+            final = expert_episode(env, _seed_showing(held.name, "eval", novel=True))
+            assert final["is_success"], (task, held.name)
     finally:
         env.close()
 
@@ -134,17 +129,8 @@ def test_env_config_passes_novel_objects_and_tasks_without_a_puck_ignore_it():
 @pytest.mark.parametrize("task", ["push", "pick-place", "push-blue", "pick-place-green"])
 def test_expert_succeeds_on_nine_of_ten_novel_object_scenes(task):
     env = MetaWorldEnv(task, render_size=32, novel_objects=True)
-    expert = MetaWorldExpert(env)
-    successes = 0
     try:
-        for seed in range(20):
-            env.reset(seed=seed)
-            expert.reset()
-            while True:
-                _, _, terminated, truncated, info = env.step(expert.act())
-                if terminated or truncated:
-                    break
-            successes += info["is_success"]
+        successes = sum(expert_episode(env, seed)["is_success"] for seed in range(20))
     finally:
         env.close()
     assert successes >= 18
