@@ -10,9 +10,7 @@ import pytest
 
 pytest.importorskip("metaworld")
 
-from lerobot.envs.factory import make_env
-from lerobot.envs.utils import NEW_ROLLOUT_OPTION
-from suite_helpers import expert_episode
+from suite_helpers import expert_episode, vector_expert_episode
 
 from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
 from lerobot_awm.envs.metaworld.env import MetaWorldEnv
@@ -133,17 +131,8 @@ def test_lerobot_vector_envs_write_outcomes_and_report_the_other_task(tmp_path):
     path = tmp_path / "outcomes.jsonl"
     cfg = AwmMetaWorldEnv(task="reach-blue", render_size=32, outcomes_file=str(path))
     assert AwmMetaWorldEnv(task="goal-choice6").gym_kwargs["outcomes_file"] is None
-    vec = make_env(cfg, n_envs=1, use_async_envs=False)["reach-blue"][0]
-    try:
-        vec.reset(seed=[0], options={NEW_ROLLOUT_OPTION: True})
-        expert = MetaWorldExpert(vec.envs[0])
-        for _ in range(150):
-            _, _, terminated, truncated, info = vec.step(expert.act()[None])
-            if terminated[0] or truncated[0]:
-                break
-        assert info["final_info"]["is_success"][0] and not info["final_info"]["did_other_task"][0]
-    finally:
-        vec.close()
+    _, final = vector_expert_episode(cfg, "reach-blue")
+    assert final["is_success"][0] and not final["did_other_task"][0]
     assert summarize(path)["reach-blue"]["success"] == 1.0
 
 

@@ -19,12 +19,11 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env, make_env_config
 from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, preprocess_observation
 from lerobot.utils.constants import ACTION
-from suite_helpers import expert_episode
+from suite_helpers import expert_episode, vector_expert_episode
 
 import lerobot_awm
 from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
 from lerobot_awm.envs.metaworld.env import CAMERA_VIEWS, OUT_OF_VIEW_BODIES, MetaWorldEnv
-from lerobot_awm.envs.metaworld.expert import MetaWorldExpert
 from lerobot_awm.envs.metaworld.tasks import SUITE, SUITES, TASKS
 from lerobot_awm.envs.suites import SEEDS_PER_SPLIT, sim_seed
 from lerobot_awm.objects import OBJECT_VOCABULARY
@@ -281,17 +280,8 @@ def test_vector_env_observations_match_config_features():
 def test_success_reaches_lerobot_eval_through_final_info():
     """lerobot-eval reads success from info["final_info"]["is_success"] of the vector env."""
     cfg = AwmMetaWorldEnv(task="reach", render_size=32, episode_length=150)
-    vec = make_env(cfg, n_envs=1, use_async_envs=False)["reach"][0]
-    try:
-        vec.reset(seed=[0], options={NEW_ROLLOUT_OPTION: True})
-        expert = MetaWorldExpert(vec.envs[0])
-        for _ in range(150):
-            _, _, terminated, truncated, info = vec.step(expert.act()[None])
-            if terminated[0] or truncated[0]:
-                break
-        assert terminated[0] and info["final_info"]["is_success"][0]
-    finally:
-        vec.close()
+    terminated, final = vector_expert_episode(cfg, "reach")
+    assert terminated and final["is_success"][0]
 
 
 @pytest.mark.slow

@@ -45,12 +45,6 @@ class MetaWorldTask(SuiteTask):
             return ("gripper", self.objects[0][0] if self.objects[0] else None, "goal", "goal")
         return ("gripper", *(o[0] if o else None for o in self.objects), "goal")
 
-    @property
-    def other_goal_colour(self) -> str | None:
-        """The colour of the marker a goal-choice task must not use."""
-        if self.goal_choice is None:
-            return None
-        return next(colour for colour in GOAL_COLOURS if colour != self.goal_choice)
 
 
 def _load() -> tuple[dict[str, MetaWorldTask], dict[str, tuple[str, ...]]]:
