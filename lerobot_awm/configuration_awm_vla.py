@@ -17,6 +17,7 @@ from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key, i
 
 VISION_BACKBONES = ("cnn", "pretrained")
 OBJECT_TARGET_SOURCES = ("state", "pixels")
+FUTURE_PADDING_MODES = ("mask", "last_frame")
 MGDA_NORMALIZATIONS = ("none", "l2", "loss", "loss+")
 
 
@@ -83,6 +84,10 @@ class AWMVLAConfig(PreTrainedConfig):
         global_alignment (bool): Align future tokens with the EMA embedding of the future frame (off =
             policy-only).
         future_offset (int): H, how many frames ahead the alignment target is taken.
+        future_padding (str): What the target is for frames less than H before their episode's end: "mask"
+            (none: those frames train the action loss only) or "last_frame" (the episode's final frame, which
+            LeRobot repeats there: recorded episodes end at success, so it is the world after the task). With
+            "mask" a long horizon trains alignment on the start of episodes only.
         object_alignment (bool | None): Align decoded per-object embeddings with object embeddings of the
             current and future frames; None turns it on exactly when the dataset has `observation.objects.*`.
         object_target_source (str): "state" (object pose and identity) or "pixels" (EMA camera tokens pooled
@@ -161,6 +166,7 @@ class AWMVLAConfig(PreTrainedConfig):
     # World model
     global_alignment: bool = True  # Align future tokens with the EMA embedding of the future frame
     future_offset: int = 16  # H: frames ahead of the current one that the alignment target is taken from
+    future_padding: str = "mask"  # Target past the episode end: "mask" (none) or "last_frame" (final frame)
     object_alignment: bool | None = None  # Object alignment; None = on iff dataset has observation.objects.*
     object_target_source: str = "state"  # Object targets: "state" (pose + id) or "pixels" (EMA box tokens)
     loss_weighting: str = "mgda_ub"  # "fixed", "mgda" (exact, shared params) or "mgda_ub" (shared repr.)
@@ -272,6 +278,9 @@ class AWMVLAConfig(PreTrainedConfig):
         )
         require(self.future_offset >= 1, "future_offset", "a positive number of frames")
         require(self.loss_weighting in LOSS_WEIGHTINGS, "loss_weighting", f"one of {LOSS_WEIGHTINGS}")
+        require(
+            self.future_padding in FUTURE_PADDING_MODES, "future_padding", f"one of {FUTURE_PADDING_MODES}"
+        )
         require(
             self.object_target_source in OBJECT_TARGET_SOURCES,
             "object_target_source",

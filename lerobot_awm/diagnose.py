@@ -10,7 +10,9 @@ activations (last Euler step) are compared with the real frame `future_offset` s
   - global alignment: cosine of the projected activations with the centred EMA target of the future frame
     (what training maximises), the same against another sample's target (a prediction that ignores the input
     scores the same on both) and against the current frame's target (a model that only sees the present scores
-    higher there), and `target_spread` (1.0: every frame has the same raw target);
+    higher there), `target_spread` (1.0: every frame has the same raw target), and the cosine between the
+    centred targets of the current and the future frame (1 minus it is the most that a perfect predictor can
+    score above the current frame's target: a horizon over which the target barely changes cannot show one);
   - objects: the same matched / shuffled cosines for the decoded per-object embeddings;
   - readout: whether each slot holds an object (accuracy); position error of every present object now and
     H steps ahead, against predicting each slot's mean position and (future) against the policy's own "now"
@@ -56,6 +58,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
     loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, chosen), batch_size=batch_size)
 
     align, align_shuffled, align_current, spreads, obj, obj_shuffled = [], [], [], [], [], []
+    target_now_future = []
     real_now, real_future, predicted_now, predicted_future, present, presence_correct = [], [], [], [], [], []
     scene = {"online": [], "target": []}
     episodes = []
@@ -75,6 +78,9 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
             align_current += F.cosine_similarity(probe.global_predicted, probe.global_target_current, dim=-1)[
                 valid
             ].tolist()
+            target_now_future += F.cosine_similarity(
+                probe.global_target, probe.global_target_current, dim=-1
+            )[valid].tolist()
             if bool(probe.future_valid.any()):
                 spreads.append(target_spread(probe.global_target_raw, valid))
         if probe.object_predicted is not None:
@@ -104,6 +110,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
         "align_cosine_shuffled": mean_or_none(align_shuffled),
         "align_cosine_current_frame": mean_or_none(align_current),
         "align_target_spread": mean_or_none(spreads),
+        "align_target_current_vs_future": mean_or_none(target_now_future),
         "obj_cosine": mean_or_none(obj),
         "obj_cosine_shuffled": mean_or_none(obj_shuffled),
     }

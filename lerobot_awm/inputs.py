@@ -22,7 +22,8 @@ ACTION_IS_PAD = f"{ACTION}_is_pad"
 
 @dataclass
 class Frames:
-    """Camera frames of one time step, and which samples have one (False: past the end of the episode)."""
+    """Camera frames of one time step, and which samples have one (False: past the end of the episode, when
+    `future_padding="mask"`)."""
 
     images: dict[str, Tensor]  # camera key -> (B, 3, H, W)
     valid: Tensor  # (B,) bool
@@ -124,11 +125,11 @@ def read_observation(batch: dict, config: AWMVLAConfig, need_future: bool) -> Ob
                 )
             future_images[key] = frames[:, -1]
             pad_key = f"{key}_is_pad"
-            if pad_key in batch:
+            if pad_key in batch and config.future_padding == "mask":
                 future_valid = future_valid & ~batch[pad_key][:, -1].bool()
     future = None
     if need_future:
-        # A padded future frame is never read: zeroed, so whatever it holds (LeRobot repeats the episode's
+        # A masked future frame is never read: zeroed, so whatever it holds (LeRobot repeats the episode's
         # last frame; other loaders may leave NaN) cannot reach the masked losses.
         keep = future_valid.view(-1, 1, 1, 1)
         for key, frames in future_images.items():

@@ -199,6 +199,7 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
         "align_cosine",
         "align_cosine_shuffled",
         "align_cosine_current_frame",
+        "align_target_current_vs_future",
         "obj_cosine",
         "obj_cosine_shuffled",
     ):

@@ -152,22 +152,28 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
     def ratio(a: str, b: str):
         return lambda s: None if s.get(a) is None or not s.get(b) else s[a] / s[b]
 
+    def complement(a: str):
+        return lambda s: None if s.get(a) is None else 1.0 - s[a]
+
     episodes = results["experiment"].get("diagnose_episodes")
     lines = [
         "",
         f"World model (`lerobot_awm.diagnose`, {episodes} held-out expert episodes per task, mean over "
         "seeds): cosine of the future tokens with the future frame's target minus that with the current "
-        "frame's and with another sample's; object cosine minus shuffled; future position error / slot-mean "
-        "error (< 1 beats the baseline); 'moves or not' accuracy minus the majority; direction cosine.",
+        "frame's; the ceiling of that gap (1 − cosine of the two frames' targets: what a perfect predictor "
+        "would score); minus another sample's; object cosine minus shuffled; future position error / "
+        "slot-mean error (< 1 beats the baseline); 'moves or not' accuracy minus the majority; direction "
+        "cosine.",
         "",
-        "| row | seeds | future − current | future − shuffled | objects − shuffled | position / slot mean "
-        "| moves − majority | direction |",
-        "|---|---|---|---|---|---|---|---|",
+        "| row | seeds | future − current | ceiling | future − shuffled | objects − shuffled "
+        "| position / slot mean | moves − majority | direction |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row, scores in by_row.items():
         lines.append(
             f"| {row} | {len(scores)} "
             f"| {mean(scores, gap('align_cosine', 'align_cosine_current_frame'))} "
+            f"| {mean(scores, complement('align_target_current_vs_future'))} "
             f"| {mean(scores, gap('align_cosine', 'align_cosine_shuffled'))} "
             f"| {mean(scores, gap('obj_cosine', 'obj_cosine_shuffled'))} "
             f"| {mean(scores, ratio('position_error_future_m', 'position_error_future_slot_mean_m'))} "

@@ -38,6 +38,7 @@ WORLD_MODEL_METRICS = (
     "align_cosine",
     "align_cosine_current_frame",
     "align_cosine_shuffled",
+    "align_target_current_vs_future",
     "obj_cosine",
     "obj_cosine_shuffled",
     "position_error_future_m",
