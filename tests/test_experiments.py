@@ -64,7 +64,13 @@ class FakeCLIs:
                 checkpoint.mkdir(parents=True)
                 (checkpoint / "config.json").write_text(json.dumps(config))
         elif command[1:3] == ["-m", "lerobot_awm.diagnose"]:
-            report = {"align_cosine": 0.9, "align_cosine_current_frame": 0.7, "align_cosine_shuffled": 0.5}
+            report = {
+                "align_cosine": 0.9,
+                "align_cosine_current_frame": 0.7,
+                "align_cosine_shuffled": 0.5,
+                "align_target_current_vs_future": 0.95,
+                "scene_probe": {"target": {"position_error_m": 0.03, "slot_mean_error_m": 0.06}},
+            }
             Path(flags["out"]).write_text(json.dumps({**report, "frames": int(flags["frames"])}))
         elif command[0].endswith("lerobot-eval"):
             # Deterministic outcomes that depend on the checkpoint: the row (flags) and the budget.
@@ -241,6 +247,7 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_with_alignment(tmp_
     assert scored == {("awm", 2), ("awm", 4)}
     world = next(c["world_model"] for c in cells.values() if "world_model" in c)
     assert world["align_cosine"] == 0.9 and world["direction_cosine"] is None
+    assert world["target_probe_error_ratio"] == pytest.approx(0.5)
     recordings = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.envs.recording"]]
     assert len(recordings) == 2  # the training data, then the held-out episodes once
     heldout = recordings[1]
@@ -249,7 +256,8 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_with_alignment(tmp_
     diagnoses = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.diagnose"]]
     assert len(diagnoses) == 2 and all(any(a.startswith("--dataset-root=") for a in c) for c in diagnoses)
     table = markdown(json.loads((tmp_path / "results" / "tiny.json").read_text()))
-    assert "World model" in table and "| awm | 1 | +0.200 | +0.400 |" in table
+    assert "World model" in table and "| awm | 1 | +0.200 | +0.050 | +0.400 |" in table
+    assert table.rstrip().splitlines()[-1].endswith("| +0.500 |")  # the target probe
 
 
 def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path):
