@@ -84,6 +84,10 @@ ADDED_FIELDS: dict[str, str] = {
     "vision_keypoints": "0: no keypoint tokens and no keypoint weights, as before",
     "dit_observation_conditioning": "files without it get False (DEFAULTS_BEFORE_FIELD): the DiT's norms "
                                     "read the time only, as before",
+    "future_padding": '"mask": frames whose future lies past the episode end had no alignment target, as '
+                      "before; training-only",
+    "encoder_init_path": "None: encoders start from their own initialisation, as before; read only when a "
+                         "policy is built fresh, never on load",
 }
 
 # Added field whose default is not what files without it meant -> the value such files get. Every new
@@ -154,8 +158,8 @@ def _listing(names, limit: int = 8) -> str:
     return shown + (f" and {len(names) - limit} more" if len(names) > limit else "")
 
 
-def load_verified_state_dict(model: nn.Module, model_file: str | os.PathLike, device: str) -> None:
-    """Load model_file into model, refusing anything but a complete, intact, matching checkpoint."""
+def read_verified_tensors(model_file: str | os.PathLike, device: str) -> dict[str, torch.Tensor]:
+    """Every tensor of an intact model.safetensors (readable, and matching its digest when it has one)."""
     from safetensors import SafetensorError, safe_open
 
     model_file = Path(model_file)
@@ -181,8 +185,13 @@ def load_verified_state_dict(model: nn.Module, model_file: str | os.PathLike, de
             f"(`{DIGEST_KEY}` in its metadata): the file was corrupted after saving. "
             "Re-download or re-save it."
         )
+    return tensors
 
-    state = model.state_dict()
+
+def state_dict_problems(module: nn.Module, tensors: dict[str, torch.Tensor]) -> list[str]:
+    """What keeps `tensors` from replacing every weight of `module` exactly: missing, unexpected and
+    mis-shaped tensors (empty when it fits)."""
+    state = module.state_dict()
     expected = set(state) - _tied_duplicates(state)
     missing, unexpected = expected - set(tensors), set(tensors) - set(state)
     wrong_shape = {
@@ -203,6 +212,13 @@ def load_verified_state_dict(model: nn.Module, model_file: str | os.PathLike, de
             f"shape mismatches {shown}"
             + (f" and {len(wrong_shape) - 5} more" if len(wrong_shape) > 5 else "")
         )
+    return problems
+
+
+def load_verified_state_dict(model: nn.Module, model_file: str | os.PathLike, device: str) -> None:
+    """Load model_file into model, refusing anything but a complete, intact, matching checkpoint."""
+    tensors = read_verified_tensors(model_file, device)
+    problems = state_dict_problems(model, tensors)
     if problems:
         raise CheckpointError(
             f"awm_vla checkpoint: {model_file} does not hold the policy its config.json describes "
@@ -210,7 +226,7 @@ def load_verified_state_dict(model: nn.Module, model_file: str | os.PathLike, de
             "config.json and model.safetensors must come from the same save; a partial load would leave "
             "parts of the policy randomly initialised."
         )
-    model.load_state_dict({k: v for k, v in tensors.items()}, strict=False)  # completeness checked above
+    model.load_state_dict(tensors, strict=False)  # completeness checked above
 
 
 # --- config.json ---------------------------------------------------------------------------------------

@@ -106,6 +106,10 @@ class AWMVLAConfig(PreTrainedConfig):
             moves.
         ema_decay (float): Rate of the target encoder's EMA (target <- decay * target + (1 - decay) * online);
             1.0 keeps the target frozen at its initialisation.
+        encoder_init_path (str | None): Directory of an awm_vla checkpoint (pretrained_model) whose
+            vision-language encoder initialises this policy's encoder and EMA target before training, the
+            paper's pretrained embedding (see encoder_init.py; examples/pretrain_encoder.sh makes one). Read
+            only when a policy is built fresh: a saved checkpoint carries its own weights.
         optimizer_lr (float): Peak AdamW learning rate.
         optimizer_betas (tuple[float, float]): AdamW betas.
         optimizer_eps (float): AdamW epsilon.
@@ -177,6 +181,7 @@ class AWMVLAConfig(PreTrainedConfig):
     rationale_dir: str | None = None  # Write episodes' rationales here as JSON (e.g. next to eval_info.json)
     rationale_move_threshold: float = 0.02  # Predicted displacement (m) above which an object "moves"
     ema_decay: float = 0.995  # Target-encoder EMA rate; 1.0 = frozen target
+    encoder_init_path: str | None = None  # awm_vla checkpoint whose encoder starts this one and the target
 
     # Optimizer / scheduler presets
     optimizer_lr: float = 3e-4  # Peak AdamW learning rate

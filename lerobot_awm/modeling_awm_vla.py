@@ -20,6 +20,7 @@ from .checkpoint_compat import (
     load_verified_state_dict,
 )
 from .configuration_awm_vla import AWMVLAConfig, camera_name
+from .encoder_init import initialise_encoder
 from .inputs import read_observation
 from .model import AWMVLAModel, WorldModelProbe
 from .rationale import RationaleLog, decode_rationales
@@ -47,11 +48,15 @@ class AWMVLAPolicy(PreTrainedPolicy):
     # trainable weights (FSDP needs one requires_grad per unit unless use_orig_params=True).
     _no_split_modules = ["VisionLanguageEncoder", "SelfAttentionBlock", "QFormerBlock", "AdaLNDiTBlock"]
 
-    def __init__(self, config: AWMVLAConfig, **kwargs):
+    def __init__(self, config: AWMVLAConfig, *, initialise_encoder_from_path: bool = True, **kwargs):
+        """`initialise_encoder_from_path=False` skips `config.encoder_init_path` (from_pretrained passes it:
+        the checkpoint's own weights replace the initial ones)."""
         super().__init__(config)
         config.validate_features()
         self.config = config
         self.model = AWMVLAModel(config)
+        if config.encoder_init_path and initialise_encoder_from_path:
+            initialise_encoder(self.model.vl_encoder, self.model.target_encoder, config)
         self._last_future_activations: Tensor | None = None
         self._last_rationale: list[dict] | None = None
         self._rationale_log = RationaleLog(config.rationale_dir) if config.rationale_dir else None
@@ -159,11 +164,11 @@ class AWMVLAPolicy(PreTrainedPolicy):
         config_file = checkpoint_config_file(pretrained_name_or_path, kwargs)
         if config_file is not None:
             earlier_values = check_config_file(config_file, cls.config_class)
-            if earlier_values:
-                if config is None:
-                    config = cls.config_class.from_pretrained(os.path.dirname(config_file))
-                for name, value in earlier_values.items():
-                    setattr(config, name, value)
+            if config is None:  # built here, so that LeRobot passes the keyword below to __init__ only
+                config = cls.config_class.from_pretrained(os.path.dirname(config_file))
+            for name, value in earlier_values.items():
+                setattr(config, name, value)
+            kwargs["initialise_encoder_from_path"] = False
         return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     def _save_pretrained(self, save_directory, state_dict=None) -> None:

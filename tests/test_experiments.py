@@ -34,6 +34,19 @@ SPEC = {
 }
 
 
+PRETRAINING = {
+    "suite_spec": "metaworld:reach,push,drawer-close",
+    "episodes_per_task": 3,
+    "render_size": 32,
+    "steps": 6,
+    "flags": ["--policy.global_alignment=false"],
+}
+ENCODER_ROWS = [
+    {"name": "awm", "policy": "awm_vla"},
+    {"name": "awm_pre", "policy": "awm_vla", "flags": ["--policy.encoder_init_path={pretrained_encoder}"]},
+]
+
+
 def write_spec(tmp_path: Path, **changes) -> Path:
     path = tmp_path / "spec.json"
     path.write_text(json.dumps({**SPEC, **changes}))
@@ -136,6 +149,16 @@ def runner(tmp_path: Path, execute, **changes) -> ExperimentRunner:
         ({"rows": [{"name": "a", "policy": "act", "eval_flags": ["x=1"]}]}, "rows[0].eval_flags"),
         ({"diagnose_episodes": -1}, "diagnose_episodes"),
         ({"colour": "blue"}, "<keys>"),
+        (
+            {"rows": [{**ENCODER_ROWS[1], "name": "a"}]},
+            "pretrain_encoder",
+        ),
+        ({"pretrain_encoder": PRETRAINING}, "pretrain_encoder"),  # no row uses it
+        (
+            {"rows": ENCODER_ROWS, "pretrain_encoder": {**PRETRAINING, "steps": 0}},
+            "pretrain_encoder.steps",
+        ),
+        ({"rows": ENCODER_ROWS, "pretrain_encoder": {"suite_spec": "metaworld"}}, "pretrain_encoder"),
     ],
 )
 def test_experiment_errors_name_the_field(tmp_path, change, field):
@@ -258,6 +281,38 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_with_alignment(tmp_
     table = markdown(json.loads((tmp_path / "results" / "tiny.json").read_text()))
     assert "World model" in table and "| awm | 1 | +0.200 | +0.050 | +0.400 |" in table
     assert table.rstrip().splitlines()[-1].endswith("| +0.500 |")  # the target probe
+
+
+def test_the_encoder_is_pretrained_once_and_rows_that_name_it_start_from_it(tmp_path):
+    fake = FakeCLIs()
+    runner(tmp_path, fake, rows=ENCODER_ROWS, seeds=[0, 1], pretrain_encoder=PRETRAINING).run()
+    trainings = [c for c in fake.calls if c[0].endswith("lerobot-train")]
+    assert len(trainings) == 1 + 2 * 2  # the pretraining, then each row at each seed
+    pretraining = trainings[0]
+    assert "--policy.global_alignment=false" in pretraining and "--steps=6" in pretraining
+    assert "--save_freq=6" in pretraining
+    assert any("metaworld:reach,push,drawer-close" in c for c in fake.calls[0])  # its dataset, recorded first
+    checkpoint = tmp_path / "work" / "pretrained_encoder"
+    starts = [
+        flag
+        for command in trainings[1:]
+        for flag in command
+        if flag.startswith("--policy.encoder_init_path=")
+    ]
+    assert len(starts) == 2 and all(flag.endswith("/checkpoints/000006/pretrained_model") for flag in starts)
+    assert all(Path(flag.split("=", 1)[1]).is_dir() and str(checkpoint) in flag for flag in starts)
+    results = json.loads((tmp_path / "results" / "tiny.json").read_text())
+    assert results["pretrained_encoder"]["train_s"] == 1.5
+    cell = results["cells"]["awm_pre|metaworld:reach,push|2|32px|seed1|4"]
+    assert cell["flags"] == ENCODER_ROWS[1]["flags"]  # the placeholder: the spec says what it stands for
+    rerun = FakeCLIs()
+    runner(tmp_path, rerun, rows=ENCODER_ROWS, seeds=[0, 1], pretrain_encoder=PRETRAINING).run()
+    assert rerun.calls == []
+    # Rows that do not use it never wait for it.
+    (tmp_path / "other").mkdir()
+    other = FakeCLIs()
+    runner(tmp_path / "other", other, rows=ENCODER_ROWS, pretrain_encoder=PRETRAINING).run(["awm"])
+    assert not any("pretrained_encoder" in " ".join(c) for c in other.calls)
 
 
 def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path):

@@ -27,7 +27,7 @@ from lerobot_awm import frame_cache
 from lerobot_awm.envs.outcomes import read_other_task
 from lerobot_awm.files import write_json_atomically
 
-from .spec import FIRST_SCENE_SEED, Dataset, Experiment, Row
+from .spec import ENCODER_PLACEHOLDER, FIRST_SCENE_SEED, Dataset, Experiment, Row
 
 ENV_TYPES = {"metaworld": "awm_metaworld", "aloha": "awm_aloha"}
 RESULTS_VERSION = 1
@@ -218,10 +218,12 @@ class ExperimentRunner:
             f"{self.experiment.name}: {sum(len(b) for *_, b in todo)} cells to run "
             f"({len(self.results['cells'])} already in {self.results_path})"
         )
+        if any(ENCODER_PLACEHOLDER in flag for row, *_ in todo for flag in self._trained(row).flags):
+            self.pretrain_encoder()
         for row, dataset, seed, budgets in todo:
             data_root = self.dataset_root(dataset)
             run_dir = self.run_dir(row, dataset, seed)
-            trained = self.experiment.row(row.trained_as) if row.trained_as else row
+            trained = self._trained(row)
             train_dir = self.run_dir(trained, dataset, seed) / "train"
             train = self.train(trained, dataset, data_root, seed, train_dir)
             for budget in budgets:
@@ -287,6 +289,30 @@ class ExperimentRunner:
             scores[f"{encoder}_probe_error_ratio"] = probe["position_error_m"] / probe["slot_mean_error_m"]
         return {"world_model": scores}
 
+    def _trained(self, row: Row) -> Row:
+        """The row whose runs `row` evaluates (itself unless it is `trained_as` another)."""
+        return self.experiment.row(row.trained_as) if row.trained_as else row
+
+    @property
+    def encoder_checkpoint(self) -> Path:
+        """Where the experiment's pretrained encoder is (see `pretrain_encoder`)."""
+        spec = self.experiment.encoder_pretraining
+        train_dir = self.work_dir / "pretrained_encoder" / _slug(spec.dataset.key) / "train"
+        return train_dir / "checkpoints" / f"{spec.steps:06d}" / "pretrained_model"
+
+    def pretrain_encoder(self) -> Path:
+        """The experiment's encoder pretraining run, trained on first use; its cost goes in the results."""
+        spec = self.experiment.encoder_pretraining
+        row = Row("pretrained_encoder", "awm_vla", spec.flags)
+        train_dir = self.encoder_checkpoint.parents[2]
+        record = self.train(
+            row, spec.dataset, self.dataset_root(spec.dataset), spec.seed, train_dir, spec.steps
+        )
+        if "pretrained_encoder" not in self.results:
+            self.results["pretrained_encoder"] = {**record, "commit": _commit(), "machine": machine()}
+            self._save()
+        return self.encoder_checkpoint
+
     # --- the CLI calls -------------------------------------------------------------------------------------
 
     def dataset_root(self, dataset: Dataset, heldout: bool = False) -> Path:
@@ -320,41 +346,57 @@ class ExperimentRunner:
             )
         return root
 
-    def train(self, row: Row, dataset: Dataset, data_root: Path, seed: int, train_dir: Path) -> dict:
-        """One lerobot-train run to the largest budget, or the one already finished in `train_dir`."""
+    def train(
+        self,
+        row: Row,
+        dataset: Dataset,
+        data_root: Path,
+        seed: int,
+        train_dir: Path,
+        steps: int | None = None,
+    ) -> dict:
+        """One lerobot-train run to `steps` (default: the largest budget, with a checkpoint at every budget),
+        or the one already finished in `train_dir`."""
         done_file = train_dir.parent / "train_done.json"
         if done_file.is_file():
             return json.loads(done_file.read_text())
         shutil.rmtree(train_dir, ignore_errors=True)
         done_file.unlink(missing_ok=True)
-        self.log(
-            f"== train {row.name} on {dataset.suite_spec}, seed {seed}, {max(self.experiment.budgets)} steps"
-        )
+        steps = steps or max(self.experiment.budgets)
+        self.log(f"== train {row.name} on {dataset.suite_spec}, seed {seed}, {steps} steps")
         load = os.getloadavg()[0]
         train_s = self.execute(
-            self.train_command(row, dataset, data_root, seed, train_dir), train_dir.parent / "train.log"
+            self.train_command(row, dataset, data_root, seed, train_dir, steps),
+            train_dir.parent / "train.log",
         )
         record = {"train_s": train_s, "load_avg_1min": load, "data_path": data_path()}
         write_json_atomically(done_file, record)
         return record
 
     def train_command(
-        self, row: Row, dataset: Dataset, data_root: Path, seed: int, train_dir: Path
+        self, row: Row, dataset: Dataset, data_root: Path, seed: int, train_dir: Path, steps: int
     ) -> list[str]:
         e = self.experiment
+        flags = [
+            flag.replace(ENCODER_PLACEHOLDER, str(self.encoder_checkpoint))
+            if ENCODER_PLACEHOLDER in flag
+            else flag
+            for flag in row.flags
+        ]
         return [
             str(self.bin_dir / "lerobot-train"),
             f"--policy.type={row.policy}",
-            *row.flags,
+            *flags,
             "--policy.device=cpu",
             "--policy.push_to_hub=false",
             f"--dataset.repo_id=local/{_slug(dataset.key)}",
             f"--dataset.root={data_root}",
             f"--output_dir={train_dir}",
-            f"--steps={max(e.budgets)}",
+            f"--steps={steps}",
             f"--batch_size={e.batch_size}",
             f"--num_workers={e.num_workers}",
-            f"--save_freq={e.save_freq}",
+            # A checkpoint at every budget; the encoder pretraining keeps its last one only.
+            f"--save_freq={e.save_freq if steps == max(e.budgets) else steps}",
             "--log_freq=50",
             "--wandb.enable=false",
             f"--seed={seed}",

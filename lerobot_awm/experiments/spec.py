@@ -55,6 +55,21 @@ class Dataset:
         return f"{self.suite_spec}|{self.episodes_per_task}|{self.render_size}px"
 
 
+ENCODER_PLACEHOLDER = "{pretrained_encoder}"  # in a row's flags: the pretrained encoder's checkpoint
+
+
+@dataclass(frozen=True)
+class EncoderPretraining:
+    """One awm_vla run on its own dataset (e.g. every task of a suite) before any row trains: the paper's
+    pretrained embedding. Rows start from its checkpoint with
+    `--policy.encoder_init_path={pretrained_encoder}`; one run, shared by every row and seed."""
+
+    dataset: Dataset
+    steps: int
+    flags: tuple[str, ...]  # e.g. policy-only: --policy.global_alignment=false
+    seed: int = 0
+
+
 @dataclass(frozen=True)
 class Experiment:
     name: str
@@ -70,6 +85,8 @@ class Experiment:
     # Held-out expert episodes per task on which `lerobot_awm.diagnose` scores the world model of every
     # awm_vla checkpoint with alignment, next to its success (0: not scored).
     diagnose_episodes: int = 0
+    # {"suite_spec", "episodes_per_task", "render_size", "steps", "flags", "seed"}: see EncoderPretraining.
+    pretrain_encoder: dict = field(default_factory=dict)
     notes: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -85,6 +102,14 @@ class Experiment:
         out = json.loads(json.dumps(asdict(self)))  # tuples as lists, as the results file holds them
         out["rows"] = [row.to_json() for row in self.rows]
         return out
+
+    @property
+    def encoder_pretraining(self) -> EncoderPretraining | None:
+        spec = self.pretrain_encoder
+        if not spec:
+            return None
+        dataset = Dataset(spec["suite_spec"], spec["episodes_per_task"], spec.get("render_size", 96))
+        return EncoderPretraining(dataset, spec["steps"], tuple(spec["flags"]), spec.get("seed", 0))
 
     def row(self, name: str) -> Row:
         return next(row for row in self.rows if row.name == name)
@@ -229,4 +254,41 @@ def load_experiment(path: str | Path) -> Experiment:
         _require(isinstance(value, int) and value >= 1, key, "a positive integer", value)
     value = experiment.diagnose_episodes
     _require(isinstance(value, int) and value >= 0, "diagnose_episodes", "a non-negative integer", value)
+    _check_pretraining(experiment)
     return experiment
+
+
+def _check_pretraining(experiment: Experiment) -> None:
+    spec = experiment.pretrain_encoder
+    users = [row.name for row in experiment.rows if any(ENCODER_PLACEHOLDER in f for f in row.flags)]
+    _require(
+        bool(spec) or not users,
+        "pretrain_encoder",
+        f"an encoder pretraining, since rows {users} use {ENCODER_PLACEHOLDER} in their flags",
+        spec,
+    )
+    if not spec:
+        return
+    keys = {"suite_spec", "episodes_per_task", "render_size", "steps", "flags", "seed"}
+    _require(
+        isinstance(spec, dict) and {"suite_spec", "episodes_per_task", "steps", "flags"} <= set(spec) <= keys,
+        "pretrain_encoder",
+        'an object with "suite_spec", "episodes_per_task", "steps", "flags" '
+        'and optional "render_size", "seed"',
+        spec,
+    )
+    for key in ("episodes_per_task", "steps"):
+        value = spec[key]
+        _require(
+            isinstance(value, int) and value >= 1, f"pretrain_encoder.{key}", "a positive integer", value
+        )
+    flags = spec["flags"]
+    _require(
+        isinstance(flags, list) and all(isinstance(f, str) and f.startswith("--") for f in flags),
+        "pretrain_encoder.flags",
+        'a list of "--name=value" strings',
+        flags,
+    )
+    _require(
+        bool(users), "pretrain_encoder", f"rows that use it ({ENCODER_PLACEHOLDER} in their flags)", users
+    )
