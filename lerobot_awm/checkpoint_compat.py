@@ -86,6 +86,7 @@ ADDED_FIELDS: dict[str, str] = {
                                     "read the time only, as before",
     "future_padding": '"mask": frames whose future lies past the episode end had no alignment target, as '
                       "before; training-only",
+    "global_target": '"vl_tokens": the vision-language tokens were the only global target; training-only',
     "encoder_init_path": "None: encoders start from their own initialisation, as before; read only when a "
                          "policy is built fresh, never on load",
 }

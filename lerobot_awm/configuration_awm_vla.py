@@ -18,6 +18,7 @@ from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key, i
 VISION_BACKBONES = ("cnn", "pretrained")
 OBJECT_TARGET_SOURCES = ("state", "pixels")
 FUTURE_PADDING_MODES = ("mask", "last_frame")
+GLOBAL_TARGETS = ("vl_tokens", "camera_tokens")
 MGDA_NORMALIZATIONS = ("none", "l2", "loss", "loss+")
 
 
@@ -84,6 +85,10 @@ class AWMVLAConfig(PreTrainedConfig):
         global_alignment (bool): Align future tokens with the EMA embedding of the future frame (off =
             policy-only).
         future_offset (int): H, how many frames ahead the alignment target is taken.
+        global_target (str): What of the target encoder's view of the future frame the future tokens align
+            with: "vl_tokens" (its vision-language tokens; they also encode the instruction, which is the
+            same now and H steps ahead, so they change little within an episode) or "camera_tokens" (its
+            vision tokens before the instruction is fused in: the scene alone).
         future_padding (str): What the target is for frames less than H before their episode's end: "mask"
             (none: those frames train the action loss only) or "last_frame" (the episode's final frame, which
             LeRobot repeats there: recorded episodes end at success, so it is the world after the task). With
@@ -170,6 +175,7 @@ class AWMVLAConfig(PreTrainedConfig):
     # World model
     global_alignment: bool = True  # Align future tokens with the EMA embedding of the future frame
     future_offset: int = 16  # H: frames ahead of the current one that the alignment target is taken from
+    global_target: str = "vl_tokens"  # Align with the future's "vl_tokens" or "camera_tokens" (vision only)
     future_padding: str = "mask"  # Target past the episode end: "mask" (none) or "last_frame" (final frame)
     object_alignment: bool | None = None  # Object alignment; None = on iff dataset has observation.objects.*
     object_target_source: str = "state"  # Object targets: "state" (pose + id) or "pixels" (EMA box tokens)
@@ -253,11 +259,14 @@ class AWMVLAConfig(PreTrainedConfig):
             "a positive integer with alignment on (0, no future tokens, is allowed for a policy-only model)",
         )
         require(
-            not self.uses_future_frames or self.num_vl_queries % self.num_future_tokens == 0,
+            not self.global_alignment
+            or self.global_target != "vl_tokens"
+            or self.num_vl_queries % self.num_future_tokens == 0,
             "num_future_tokens",
             f"a divisor of num_vl_queries={self.num_vl_queries} "
             "(targets are pooled in equal groups per future token)",
         )
+        require(self.global_target in GLOBAL_TARGETS, "global_target", f"one of {GLOBAL_TARGETS}")
         require(
             1 <= self.alignment_layer <= self.dit_layers,
             "alignment_layer",

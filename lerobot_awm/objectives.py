@@ -106,13 +106,15 @@ class FlowMatchingObjective(nn.Module):
 
 
 class GlobalAlignmentObjective(nn.Module):
-    """L_align (FLARE): projected future-token activations vs the centred EMA embedding of the future."""
+    """L_align (FLARE): projected future-token activations vs the centred EMA embedding of the future, either
+    its vision-language tokens or its camera tokens (`global_target`)."""
 
     name = "align"
 
     def __init__(self, config: AWMVLAConfig):
         super().__init__()
         self.num_future_tokens = config.num_future_tokens
+        self.source = config.global_target
         self.projector = FutureProjector(config.hidden_dim, config.hidden_dim)
         self.centering = TargetCentering((config.num_future_tokens, config.hidden_dim))
 
@@ -122,7 +124,8 @@ class GlobalAlignmentObjective(nn.Module):
     def targets(self, view: TargetView, valid: Tensor) -> tuple[Tensor, Tensor]:
         """The raw target, pooled to one per future token (B, M, D), and the same centred (running mean
         updated in training mode only)."""
-        raw = pool_targets(view.embedding, self.num_future_tokens)  # (B, M, D)
+        tokens = view.embedding if self.source == "vl_tokens" else view.camera_tokens  # (B, Q or Nv, D)
+        raw = pool_targets(tokens, self.num_future_tokens)  # (B, M, D)
         return raw, self.centering(raw, valid)
 
     def forward(self, step: TrainingPass) -> ObjectiveOutput:

@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 import torch.nn.functional as F  # noqa: N812
-from policy_helpers import add_objects, tiny_object_policy, training_batch
+from policy_helpers import IMAGE, add_objects, tiny_object_policy, tiny_policy, training_batch
 
-from lerobot_awm.alignment import TargetCentering, masked_cosine_alignment, target_spread
+from lerobot_awm.alignment import TargetCentering, masked_cosine_alignment, pool_targets, target_spread
 from lerobot_awm.object_alignment import IDENTITY_SHARE, POSITION_BANDWIDTHS, FixedObjectEmbedding
 
 
@@ -162,3 +162,25 @@ def test_position_probe_reads_positions_that_the_features_hold_and_not_others():
     assert good["position_error_m"] < 0.02 < 0.1 < good["slot_mean_error_m"]
     assert bad["position_error_m"] > 0.9 * bad["slot_mean_error_m"]
     assert good["episodes"] == 20 and good["per_slot_error_m"][1] is not None
+
+
+def test_pooling_gives_one_target_per_future_token_in_contiguous_groups():
+    tokens = torch.arange(12.0).view(1, 12, 1)  # (B, Q, D)
+    torch.testing.assert_close(pool_targets(tokens, 4).flatten(), torch.tensor([1.0, 4.0, 7.0, 10.0]))
+    odd = pool_targets(torch.arange(10.0).view(1, 10, 1), 4).flatten()  # groups of 3, 3, 3, 3 overlapping
+    assert odd.shape == (4,) and odd[0] < odd[1] < odd[2] < odd[3] and odd[0] == 1.0 and odd[-1] == 8.0
+
+
+@pytest.mark.parametrize("source", ["vl_tokens", "camera_tokens"])
+def test_camera_token_targets_follow_the_future_frame_and_ignore_the_instruction(source):
+    policy = tiny_policy(global_target=source)
+    policy.eval()
+    batch = training_batch(policy.config)
+    target = policy.probe_world_model(batch).global_target_raw  # (B, M, D)
+    assert target.shape == (4, policy.config.num_future_tokens, policy.config.hidden_dim)
+    reworded = policy.probe_world_model({**batch, "task": ["open the drawer"] * 4}).global_target_raw
+    moved = {**batch, IMAGE: batch[IMAGE].clone()}
+    moved[IMAGE][:, 1] = torch.rand_like(moved[IMAGE][:, 1])
+    assert not torch.allclose(policy.probe_world_model(moved).global_target_raw, target)
+    # The vision-language tokens carry the instruction; the camera tokens do not.
+    assert torch.allclose(reworded, target) == (source == "camera_tokens")
