@@ -379,6 +379,18 @@ def test_results_of_another_definition_are_refused(tmp_path):
     assert {c[1] for c in added.calls if c[0].endswith("lerobot-train")} == {"--policy.type=diffusion"}
 
 
+def test_results_written_before_a_field_existed_still_resume(tmp_path):
+    runner(tmp_path, FakeCLIs()).run()
+    results_file = tmp_path / "results" / "tiny.json"
+    results = json.loads(results_file.read_text())
+    for name in ("diagnose_episodes", "pretrain_encoder", "extra"):  # a default value, default factories
+        del results["experiment"][name]
+    results_file.write_text(json.dumps(results))
+    rerun = FakeCLIs()
+    runner(tmp_path, rerun).run()
+    assert rerun.calls == []
+
+
 def test_interval_covers_both_seed_and_scene_variation():
     assert summarize(np.ones((3, 50)))["ci95"] == [1.0, 1.0]
     rng = np.random.default_rng(0)

@@ -147,7 +147,11 @@ class ExperimentRunner:
         recorded = results.get("experiment", {})
         # Rows may be added to an experiment; anything that changes what a cell means may not. A field that
         # results written before it existed lack had its default then.
-        defaults = {f.name: f.default for f in fields(Experiment) if f.default is not MISSING}
+        defaults = {
+            f.name: f.default if f.default is not MISSING else f.default_factory()
+            for f in fields(Experiment)
+            if f.default is not MISSING or f.default_factory is not MISSING
+        }
         fixed = [
             k for k in spec if k not in ("rows", "notes") and recorded.get(k, defaults.get(k)) != spec[k]
         ]
