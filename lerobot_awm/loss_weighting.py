@@ -46,6 +46,16 @@ def loss_gradients(losses: dict[str, Tensor], wrt: list[Tensor]) -> list[Tensor]
     return grads
 
 
+def gradient_cosines(names: list[str], grads: list[Tensor]) -> dict[str, float]:
+    """Cosine between every two losses' gradients, e.g. {"fm_align": -0.1}: why the weights are what they are
+    (with near-orthogonal gradients the min-norm point of their directions weighs them all alike)."""
+    return {
+        f"{names[i]}_{names[j]}": F.cosine_similarity(grads[i], grads[j], dim=0).item()
+        for i in range(len(names))
+        for j in range(i + 1, len(names))
+    }
+
+
 def combine_losses(
     losses: dict[str, Tensor],
     mode: str,
@@ -54,13 +64,15 @@ def combine_losses(
     shared_parameters: list[torch.nn.Parameter] | None = None,
     shared_representation: Tensor | None = None,
     normalize: str = "none",
-) -> tuple[Tensor, dict[str, float]]:
-    """Returns the weighted total loss and the weights used (Python floats, for logging).
+) -> tuple[Tensor, dict[str, float], dict[str, float]]:
+    """Returns the weighted total loss, the weights used and (MGDA) the gradients' pairwise cosines, as
+    Python floats for logging.
 
     Under `torch.no_grad` (evaluation) or with a single loss, MGDA has nothing to balance and the fixed
     weights are used.
     """
     names = list(losses)
+    cosines: dict[str, float] = {}
     if mode == "fixed" or len(names) < 2 or not torch.is_grad_enabled():
         weights = {name: fixed_weights[name] for name in names}
     else:
@@ -73,8 +85,9 @@ def combine_losses(
         grads = loss_gradients(losses, wrt)
         lam = min_norm_weights(grads, normalize=normalize, losses=[losses[n].detach() for n in names])
         weights = {name: len(names) * float(lam[i]) for i, name in enumerate(names)}
+        cosines = gradient_cosines(names, grads)
     total = sum(weights[name] * losses[name] for name in names)
-    return total, weights
+    return total, weights, cosines
 
 
 class LossWeighting:
@@ -101,8 +114,9 @@ class LossWeighting:
         has_targets: dict[str, bool],
         shared_parameters: Callable[[], list[torch.nn.Parameter]],
         shared_representation: Tensor,
-    ) -> tuple[Tensor, dict[str, float]]:
-        """The weighted total and every loss's weight (0.0 for those left out), as Python floats for logging.
+    ) -> tuple[Tensor, dict[str, float], dict[str, float]]:
+        """The weighted total, every loss's weight (0.0 for those left out) and, under MGDA, the cosines
+        between the active losses' gradients, as Python floats for logging.
 
         `shared_parameters` is called for exact MGDA only; MGDA-UB differentiates `shared_representation`.
         """
@@ -116,16 +130,17 @@ class LossWeighting:
             dist.all_reduce(flags, op=dist.ReduceOp.MAX)  # a target anywhere in the global batch counts
         active = {name: losses[name] for name, flag in zip(names, flags.tolist(), strict=True) if flag > 0}
         if not active:  # nothing to learn from this batch: a zero loss that keeps the graph for backward
-            return sum(0.0 * value for value in losses.values()), dict.fromkeys(names, 0.0)
+            return sum(0.0 * value for value in losses.values()), dict.fromkeys(names, 0.0), {}
         if distributed and len(active) >= 2:
             wrt = (
                 [p for p in shared_parameters() if p.requires_grad]
                 if self.mode == "mgda"
                 else [shared_representation]
             )
-            total, weights = combine_losses(active, "fixed", self._synchronised_weights(active, wrt))
+            synchronised, cosines = self._synchronised_weights(active, wrt)
+            total, weights, _ = combine_losses(active, "fixed", synchronised)
         else:
-            total, weights = combine_losses(
+            total, weights, cosines = combine_losses(
                 active,
                 self.mode,
                 self.fixed_weights,
@@ -133,10 +148,13 @@ class LossWeighting:
                 shared_representation=shared_representation,
                 normalize=self.normalize,
             )
-        return total, {name: weights.get(name, 0.0) for name in names}
+        return total, {name: weights.get(name, 0.0) for name in names}, cosines
 
-    def _synchronised_weights(self, losses: dict[str, Tensor], wrt: list[Tensor]) -> dict[str, float]:
-        """MGDA weights from the gradients of the global batch, identical on every process.
+    def _synchronised_weights(
+        self, losses: dict[str, Tensor], wrt: list[Tensor]
+    ) -> tuple[dict[str, float], dict[str, float]]:
+        """MGDA weights (and gradient cosines) from the gradients of the global batch, identical on every
+        process.
 
         The DDP objective is the mean over processes of each process's loss. Its gradient w.r.t. the shared
         parameters ("mgda") is the mean of the per-process gradients (all-reduce); w.r.t. the shared
@@ -161,4 +179,5 @@ class LossWeighting:
         loss_values = torch.stack([losses[name].detach() for name in names])
         dist.all_reduce(loss_values)
         lam = min_norm_weights(list(grads), normalize=self.normalize, losses=list(loss_values / world))
-        return {name: len(names) * float(lam[i]) for i, name in enumerate(names)}
+        weights = {name: len(names) * float(lam[i]) for i, name in enumerate(names)}
+        return weights, gradient_cosines(names, list(grads))

@@ -196,7 +196,7 @@ class AWMVLAModel(nn.Module):
         outputs: dict[str, ObjectiveOutput] = {o.name: o(step) for o in objectives if o is not None}
 
         losses = {name: out.loss for name, out in outputs.items()}
-        loss, weights = self.loss_weighting.combine(
+        loss, weights, gradient_cosines = self.loss_weighting.combine(
             losses,
             {name: out.has_targets for name, out in outputs.items()},
             self.shared_parameters,
@@ -209,6 +209,7 @@ class AWMVLAModel(nn.Module):
                 loss = loss + out.probe_loss
         info.update({f"loss_{name}": value.item() for name, value in losses.items()})
         info.update({f"weight_{name}": value for name, value in weights.items()})
+        info.update({f"grad_cos_{pair}": value for pair, value in gradient_cosines.items()})
         return loss, info
 
     @torch.no_grad()

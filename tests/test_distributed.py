@@ -122,7 +122,9 @@ def _train_all_modes(accelerator) -> dict:
                 tracker, info = update_policy(tracker, policy, local, optimizer,
                                               config.optimizer_grad_clip_norm, accelerator,
                                               lr_scheduler=scheduler)
-                record["weights"].append({k: v for k, v in info.items() if k.startswith("weight_")})
+                record["weights"].append(
+                    {k: v for k, v in info.items() if k.startswith(("weight_", "grad_cos_"))}
+                )
                 record["losses"].append({k: v for k, v in info.items() if k.startswith("loss_")})
                 record["lr"].append(optimizer.param_groups[0]["lr"])
             record["grads"] = torch.stack(grads)
@@ -235,10 +237,11 @@ def test_processes_stay_identical_and_match_single_process_training(runs, mode):
     # gradient, the one single-process training computes on the whole global batch.
     torch.testing.assert_close(rank0["grads"], rank1["grads"], rtol=0, atol=0)
     torch.testing.assert_close(rank0["grads"], single["grads"], rtol=1e-4, atol=1e-6)
-    # MGDA weights are computed from the global batch: identical across processes and equal to single-process.
+    # MGDA weights (and the gradient cosines logged with them) are computed from the global batch: identical
+    # across processes and equal to single-process.
     for w0, w1, ws in zip(rank0["weights"], rank1["weights"], single["weights"], strict=True):
         assert w0 == w1
-        assert set(w0) == {"weight_fm", "weight_align"}
+        assert set(w0) == {"weight_fm", "weight_align", "grad_cos_fm_align"}
         for key in w0:
             assert w0[key] == pytest.approx(ws[key], abs=1e-5)
     assert any(abs(w["weight_fm"] - 1.0) > 1e-3 for w in single["weights"])  # MGDA is not the trivial (1, 1)

@@ -103,13 +103,16 @@ def test_exact_mode_weights_give_a_common_descent_direction():
     torch.manual_seed(0)
     w = torch.nn.Parameter(torch.randn(5))
     losses = {"fm": (w[:3] ** 2).sum(), "align": ((w - 1) ** 2).sum(), "obj": (w[2:] + 2).abs().sum()}
-    _, weights = combine_losses(losses, "mgda", {}, shared_parameters=[w])
+    _, weights, cosines = combine_losses(losses, "mgda", {}, shared_parameters=[w])
     grads = [torch.autograd.grad(v, w, retain_graph=True)[0] for v in losses.values()]
     lam = torch.tensor([weights[n] for n in losses]) / 3
     torch.testing.assert_close(lam, min_norm_weights(grads).float(), atol=1e-5, rtol=1e-5)
     d = sum(weight * g for weight, g in zip(lam, grads, strict=True))
     for g in grads:
         assert float(g @ d) >= float(d @ d) - 1e-5
+    assert set(cosines) == {"fm_align", "fm_obj", "align_obj"}
+    expected = torch.nn.functional.cosine_similarity(grads[0], grads[1], dim=0).item()
+    assert cosines["fm_align"] == pytest.approx(expected, abs=1e-6)
 
 
 def test_action_free_batch_trains_only_the_alignment_losses():
