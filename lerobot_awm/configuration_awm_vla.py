@@ -113,7 +113,7 @@ class AWMVLAConfig(PreTrainedConfig):
             1.0 keeps the target frozen at its initialisation.
         encoder_init_path (str | None): Directory of an awm_vla checkpoint (pretrained_model) whose
             vision-language encoder initialises this policy's encoder and EMA target before training, the
-            paper's pretrained embedding (see encoder_init.py; examples/pretrain_encoder.sh makes one). Read
+            paper's pretrained embedding (see encoder_init.py; the README shows how to train one). Read
             only when a policy is built fresh: a saved checkpoint carries its own weights.
         optimizer_lr (float): Peak AdamW learning rate.
         optimizer_betas (tuple[float, float]): AdamW betas.

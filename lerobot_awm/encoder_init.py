@@ -2,10 +2,11 @@
 
 The paper pretrains an action-aware embedding on other robots' data and post-trains the policy with the
 aligned world model from it; its target g starts as that embedding (Alg. 1). Without hub weights, the
-counterpart here is a checkpoint trained on every recorded suite's data (examples/pretrain_encoder.sh trains
-one policy-only): `--policy.encoder_init_path=DIR` copies its encoder into the new policy's encoder and
-target before training. A checkpoint loaded later (from_pretrained, resume, lerobot-eval) has its own weights
-and never reads the path again, so it stays loadable where DIR does not exist.
+counterpart here is a checkpoint trained on every recorded suite's data, e.g. policy-only (the README's
+recipe; the experiment runner's `pretrain_encoder`): `--policy.encoder_init_path=DIR` copies its encoder
+into the new policy's encoder and target before training. A checkpoint loaded later (from_pretrained,
+resume, lerobot-eval) has its own weights and never reads the path again, so it stays loadable where DIR
+does not exist.
 """
 
 from __future__ import annotations
