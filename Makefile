@@ -9,7 +9,7 @@ lint: setup
 
 # Fast CPU test suite (what CI runs).
 test: setup
-	HF_HUB_OFFLINE=1 MUJOCO_GL=egl .venv/bin/python -m pytest -q -m "not slow"
+	HF_HUB_OFFLINE=1 MUJOCO_GL=egl .venv/bin/python -m pytest -q -m "not slow" --durations=15
 
 # Everything, the long CLI runs included.
 test-all: setup
