@@ -298,20 +298,23 @@ class ExperimentRunner:
         return self.experiment.row(row.trained_as) if row.trained_as else row
 
     @property
+    def pretraining_dir(self) -> Path:
+        """The lerobot-train output directory of the experiment's encoder pretraining."""
+        return self.work_dir / "pretrained_encoder" / _slug(self.experiment.encoder_pretraining.dataset.key)
+
+    @property
     def encoder_checkpoint(self) -> Path:
         """Where the experiment's pretrained encoder is (see `pretrain_encoder`)."""
-        spec = self.experiment.encoder_pretraining
-        train_dir = self.work_dir / "pretrained_encoder" / _slug(spec.dataset.key) / "train"
-        return train_dir / "checkpoints" / f"{spec.steps:06d}" / "pretrained_model"
+        steps = self.experiment.encoder_pretraining.steps
+        return self.pretraining_dir / "train" / "checkpoints" / f"{steps:06d}" / "pretrained_model"
 
     def pretrain_encoder(self) -> Path:
         """The experiment's encoder pretraining run, trained on first use; its cost goes in the results."""
         spec = self.experiment.encoder_pretraining
         row = Row("pretrained_encoder", "awm_vla", spec.flags)
-        train_dir = self.encoder_checkpoint.parents[2]
-        record = self.train(
-            row, spec.dataset, self.dataset_root(spec.dataset), spec.seed, train_dir, spec.steps
-        )
+        data_root = self.dataset_root(spec.dataset)
+        train_dir = self.pretraining_dir / "train"
+        record = self.train(row, spec.dataset, data_root, spec.seed, train_dir, spec.steps, spec.steps)
         if "pretrained_encoder" not in self.results:
             self.results["pretrained_encoder"] = {**record, "commit": _commit(), "machine": machine()}
             self._save()
@@ -358,19 +361,21 @@ class ExperimentRunner:
         seed: int,
         train_dir: Path,
         steps: int | None = None,
+        save_freq: int | None = None,
     ) -> dict:
-        """One lerobot-train run to `steps` (default: the largest budget, with a checkpoint at every budget),
-        or the one already finished in `train_dir`."""
+        """One lerobot-train run to `steps` with a checkpoint every `save_freq` (defaults: the largest budget,
+        a checkpoint at every budget), or the one already finished in `train_dir`."""
         done_file = train_dir.parent / "train_done.json"
         if done_file.is_file():
             return json.loads(done_file.read_text())
         shutil.rmtree(train_dir, ignore_errors=True)
         done_file.unlink(missing_ok=True)
         steps = steps or max(self.experiment.budgets)
+        save_freq = save_freq or self.experiment.save_freq
         self.log(f"== train {row.name} on {dataset.suite_spec}, seed {seed}, {steps} steps")
         load = os.getloadavg()[0]
         train_s = self.execute(
-            self.train_command(row, dataset, data_root, seed, train_dir, steps),
+            self.train_command(row, dataset, data_root, seed, train_dir, steps, save_freq),
             train_dir.parent / "train.log",
         )
         record = {"train_s": train_s, "load_avg_1min": load, "data_path": data_path()}
@@ -378,7 +383,14 @@ class ExperimentRunner:
         return record
 
     def train_command(
-        self, row: Row, dataset: Dataset, data_root: Path, seed: int, train_dir: Path, steps: int
+        self,
+        row: Row,
+        dataset: Dataset,
+        data_root: Path,
+        seed: int,
+        train_dir: Path,
+        steps: int,
+        save_freq: int,
     ) -> list[str]:
         e = self.experiment
         flags = [
@@ -399,8 +411,7 @@ class ExperimentRunner:
             f"--steps={steps}",
             f"--batch_size={e.batch_size}",
             f"--num_workers={e.num_workers}",
-            # A checkpoint at every budget; the encoder pretraining keeps its last one only.
-            f"--save_freq={e.save_freq if steps == max(e.budgets) else steps}",
+            f"--save_freq={save_freq}",
             "--log_freq=50",
             "--wandb.enable=false",
             f"--seed={seed}",
