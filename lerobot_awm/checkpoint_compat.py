@@ -87,6 +87,8 @@ ADDED_FIELDS: dict[str, str] = {
     "future_padding": '"mask": frames whose future lies past the episode end had no alignment target, as '
                       "before; training-only",
     "global_target": '"vl_tokens": the vision-language tokens were the only global target; training-only',
+    "mgda_normalized_step": "False: losses weighted by n * lambda_i (Sener & Koltun), as before; "
+                            "training-only",
     "encoder_init_path": "None: encoders start from their own initialisation, as before; read only when a "
                          "policy is built fresh, never on load",
 }

@@ -126,6 +126,7 @@ class AWMVLAModel(nn.Module):
             config.loss_weighting,
             config.mgda_normalization,
             {"fm": 1.0, "align": config.global_alignment_weight, "obj": config.object_alignment_weight},
+            step_along_normalized=config.mgda_normalized_step,
         )
 
     def shared_parameters(self) -> list[nn.Parameter]:
@@ -200,7 +201,7 @@ class AWMVLAModel(nn.Module):
             losses,
             {name: out.has_targets for name, out in outputs.items()},
             self.shared_parameters,
-            dit.aligned_hidden,
+            context,  # every loss reads all of it (MGDA-UB's representation)
         )
         info: dict[str, float] = {}
         for out in outputs.values():

@@ -72,6 +72,12 @@ class FakeCLIs:
         elif command[0].endswith("lerobot-train"):
             aligned = "policy.global_alignment" not in flags and flags["policy.type"] == "awm_vla"
             config = {"type": flags["policy.type"], "global_alignment": aligned, "object_alignment": False}
+            logged = " weight_fm:0.900 weight_align:1.100 grad_cos_fm_align:0.100" if aligned else ""
+            log_file.parent.mkdir(parents=True, exist_ok=True)  # as run_command does
+            log_file.write_text(
+                f"INFO step:2 smpl:64 loss:1.0{logged}\nTraining: 3/4\n"
+                f"INFO step:4 smpl:128 loss:0.5{logged.replace('0.900', '0.700').replace('0.100', '0.300')}\n"
+            )
             for step in range(int(flags["save_freq"]), int(flags["steps"]) + 1, int(flags["save_freq"])):
                 checkpoint = Path(flags["output_dir"]) / "checkpoints" / f"{step:06d}" / "pretrained_model"
                 checkpoint.mkdir(parents=True)
@@ -280,7 +286,20 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_with_alignment(tmp_
     assert len(diagnoses) == 2 and all(any(a.startswith("--dataset-root=") for a in c) for c in diagnoses)
     table = markdown(json.loads((tmp_path / "results" / "tiny.json").read_text()))
     assert "World model" in table and "| awm | 1 | +0.200 | +0.050 | +0.400 |" in table
-    assert table.rstrip().splitlines()[-1].endswith("| +0.500 |")  # the target probe
+    world_row = next(line for line in table.splitlines() if line.startswith("| awm | 1 | +0.200"))
+    assert world_row.endswith("| +0.500 |")  # the target probe
+
+
+def test_cells_keep_the_loss_weights_training_logged(tmp_path):
+    policy_only = {"name": "policy_only", "policy": "awm_vla", "flags": ["--policy.global_alignment=false"]}
+    runner(tmp_path, FakeCLIs(), rows=[*SPEC["rows"], policy_only], seeds=[0]).run()
+    results = json.loads((tmp_path / "results" / "tiny.json").read_text())
+    logged = {c["row"]: c.get("loss_weighting") for c in results["cells"].values()}
+    assert logged["awm"] == pytest.approx({"weight_fm": 0.8, "weight_align": 1.1, "grad_cos_fm_align": 0.2})
+    assert logged["act"] is None and logged["policy_only"] is None  # nothing weighted: nothing kept
+    table = markdown(results)
+    assert "| row | seeds | `weight_align` | `weight_fm` | `grad_cos_fm_align` |" in table
+    assert "| awm | 1 | 1.100 | 0.800 | 0.200 |" in table
 
 
 def test_the_encoder_is_pretrained_once_and_rows_that_name_it_start_from_it(tmp_path):

@@ -115,6 +115,50 @@ def test_exact_mode_weights_give_a_common_descent_direction():
     assert cosines["fm_align"] == pytest.approx(expected, abs=1e-6)
 
 
+def test_normalized_step_gives_orthogonal_losses_equal_shares_of_the_step():
+    w = torch.nn.Parameter(torch.ones(3))
+    scales = torch.tensor([4.0, 1.0, 0.5])  # orthogonal gradients 4 e_0, e_1, 0.5 e_2
+    losses = {name: scales[i] * w[i] for i, name in enumerate(["fm", "align", "obj"])}
+    _, plain, _ = combine_losses(losses, "mgda", {}, shared_parameters=[w], normalize="l2")
+    assert list(plain.values()) == pytest.approx([1.0, 1.0, 1.0])  # unit directions: equal lambda
+    _, balanced, _ = combine_losses(losses, "mgda", {}, shared_parameters=[w], normalize="l2",
+                                    step_along_normalized=True)
+    assert sum(balanced.values()) == pytest.approx(3.0)
+    shares = [balanced[name] * float(scales[i]) for i, name in enumerate(balanced)]  # |w_i g_i|
+    assert shares == pytest.approx([shares[0]] * 3)
+    _, unnormalized, _ = combine_losses(losses, "mgda", {}, shared_parameters=[w], normalize="none",
+                                        step_along_normalized=True)
+    _, sener_koltun, _ = combine_losses(losses, "mgda", {}, shared_parameters=[w], normalize="none")
+    assert unnormalized == pytest.approx(sener_koltun)  # n_i = 1: the two conventions agree
+
+
+def test_mgda_ub_differentiates_the_tokens_every_loss_reads():
+    """The logged cosines and weights are those of the losses' gradients w.r.t. the encoder's output tokens
+    (the alignment losses read only the future-token positions of the DiT's middle layer, so gradients taken
+    there are near-orthogonal whatever the losses do)."""
+    torch.manual_seed(0)
+    policy = tiny_object_policy(loss_weighting="mgda_ub", mgda_normalized_step=True)
+    batch = object_batch(policy)
+    policy.forward(batch)[0].backward()  # DiT blocks start as the identity (zero gates): open them
+    torch.optim.Adam(policy.parameters(), lr=1e-2).step()
+    seen = {}
+    model = policy.model
+    hooks = [model.vl_encoder.register_forward_hook(lambda m, i, out: seen.__setitem__("tokens", out))]
+    for objective in (model.flow_matching, model.global_alignment, model.object_alignment):
+        hooks.append(objective.register_forward_hook(lambda m, i, out: seen.__setitem__(m.name, out.loss)))
+    _, info = policy.forward(batch)
+    for hook in hooks:
+        hook.remove()
+    names = ["fm", "align", "obj"]
+    grads = [torch.autograd.grad(seen[n], seen["tokens"], retain_graph=True)[0].flatten() for n in names]
+    for i, j in [(0, 1), (0, 2), (1, 2)]:
+        expected = torch.nn.functional.cosine_similarity(grads[i], grads[j], dim=0).item()
+        assert info[f"grad_cos_{names[i]}_{names[j]}"] == pytest.approx(expected, abs=1e-5)
+    lam = min_norm_weights(grads, normalize="l2").double() / torch.stack([g.norm() for g in grads]).double()
+    expected_weights = (3 * lam / lam.sum()).tolist()
+    assert [info[f"weight_{n}"] for n in names] == pytest.approx(expected_weights, rel=1e-4)
+
+
 def test_action_free_batch_trains_only_the_alignment_losses():
     policy = tiny_object_policy(loss_weighting="mgda_ub")
     batch = object_batch(policy)

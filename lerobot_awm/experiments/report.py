@@ -129,7 +129,36 @@ def markdown(results: dict) -> str:
                     f"| {_interval(overall)} | {per_seed} | {delta_text} | {entry['train_s_per_step']:.2f} |"
                 )
             lines += _world_model_table(results, key, budget)
+            lines += _loss_weighting_table(results, key, budget)
     return "\n".join(lines) + "\n"
+
+
+def _loss_weighting_table(results: dict, dataset_key: str, budget: int) -> list[str]:
+    """The loss weights and gradient cosines each row's training logged (mean over logged steps, then over
+    seeds): whether MGDA moved the weights away from a plain sum, and why."""
+    by_row: dict[str, list[dict]] = {}
+    for cell in results["cells"].values():
+        if (cell["dataset"], cell["budget"]) == (dataset_key, budget) and cell.get("loss_weighting"):
+            by_row.setdefault(cell["row"], []).append(cell["loss_weighting"])
+    if not by_row:
+        return []
+    names = sorted({name for logs in by_row.values() for log in logs for name in log},
+                   key=lambda name: (not name.startswith("weight_"), name))  # fmt: skip
+    lines = [
+        "",
+        "Loss weighting through training (lerobot-train's logged `weight_*` and, under MGDA, `grad_cos_*`: "
+        "the cosine between two losses' gradients on MGDA's inputs; mean over logged steps and seeds):",
+        "",
+        "| row | seeds | " + " | ".join(f"`{name}`" for name in names) + " |",
+        "|---|---|" + "---|" * len(names),
+    ]
+    for row, logs in by_row.items():
+        cells = [
+            f"{np.mean(values):.3f}" if (values := [log[n] for log in logs if n in log]) else "—"
+            for n in names
+        ]
+        lines.append(f"| {row} | {len(logs)} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str]:

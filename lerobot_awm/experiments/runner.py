@@ -23,9 +23,12 @@ from collections.abc import Callable
 from dataclasses import MISSING, fields
 from pathlib import Path
 
+import numpy as np
+
 from lerobot_awm import frame_cache
 from lerobot_awm.envs.outcomes import read_other_task
 from lerobot_awm.files import write_json_atomically
+from lerobot_awm.training_plot import parse_training_log
 
 from .spec import ENCODER_PLACEHOLDER, FIRST_SCENE_SEED, Dataset, Experiment, Row
 
@@ -254,6 +257,7 @@ class ExperimentRunner:
                     "success_rate": _rate(successes),
                     **({"did_other_task": other_task} if other_task else {}),
                     **self.world_model(row, dataset, checkpoint, run_dir / f"diagnose_{budget}.json"),
+                    **({"loss_weighting": train["loss_weighting"]} if train.get("loss_weighting") else {}),
                     "train_s": train["train_s"],
                     "train_s_per_step": train["train_s"] / max(self.experiment.budgets),
                     # Runs recorded before the frame cache existed read through LeRobot's reader.
@@ -378,7 +382,13 @@ class ExperimentRunner:
             self.train_command(row, dataset, data_root, seed, train_dir, steps, save_freq),
             train_dir.parent / "train.log",
         )
-        record = {"train_s": train_s, "load_avg_1min": load, "data_path": data_path()}
+        train_log = (train_dir.parent / "train.log").read_text(errors="replace")
+        record = {
+            "train_s": train_s,
+            "load_avg_1min": load,
+            "data_path": data_path(),
+            "loss_weighting": logged_loss_weighting(train_log),
+        }
         write_json_atomically(done_file, record)
         return record
 
@@ -444,6 +454,16 @@ class ExperimentRunner:
             *row.eval_flags,
         ]
         return command + ([f"--env.task={tasks}"] if tasks else [])
+
+
+def logged_loss_weighting(train_log: str) -> dict[str, float]:
+    """Mean over the logged steps of the loss weights and gradient cosines lerobot-train printed
+    (`weight_fm`, `grad_cos_fm_align`, ...): what the weighting did through training, not at one step."""
+    return {
+        name: float(np.mean([value for _, value in values]))
+        for name, values in parse_training_log(train_log).items()
+        if name.startswith(("weight_", "grad_cos_"))
+    }
 
 
 def read_successes(eval_info: Path) -> dict[str, list[int]]:
