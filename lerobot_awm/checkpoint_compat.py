@@ -86,7 +86,8 @@ ADDED_FIELDS: dict[str, str] = {
                                     "read the time only, as before",
     "future_padding": '"mask": frames whose future lies past the episode end had no alignment target, as '
                       "before; training-only",
-    "global_target": '"vl_tokens": the vision-language tokens were the only global target; training-only',
+    "global_target": 'files without it get "vl_tokens" (DEFAULTS_BEFORE_FIELD), the only global target '
+                     "then; training-only",
     "mgda_normalized_step": "False: losses weighted by n * lambda_i (Sener & Koltun), as before; "
                             "training-only",
     "encoder_init_path": "None: encoders start from their own initialisation, as before; read only when a "
@@ -97,6 +98,7 @@ ADDED_FIELDS: dict[str, str] = {
 # config.json holds every field, so only files written before the field existed are affected.
 DEFAULTS_BEFORE_FIELD: dict[str, Any] = {
     "dit_observation_conditioning": False,  # default True since the validation round of issue 10
+    "global_target": "vl_tokens",  # default "camera_tokens" since horizon_validation (issue 11)
 }
 
 

@@ -86,9 +86,10 @@ class AWMVLAConfig(PreTrainedConfig):
             policy-only).
         future_offset (int): H, how many frames ahead the alignment target is taken.
         global_target (str): What of the target encoder's view of the future frame the future tokens align
-            with: "vl_tokens" (its vision-language tokens; they also encode the instruction, which is the
-            same now and H steps ahead, so they change little within an episode) or "camera_tokens" (its
-            vision tokens before the instruction is fused in: the scene alone).
+            with: "camera_tokens" (its vision tokens before the instruction is fused in: the scene alone) or
+            "vl_tokens" (its vision-language tokens; they also encode the instruction, which is the same now
+            and H steps ahead, so a prediction of the present scores as well as one of the future). Chosen on
+            validation scenes (README, "Why the world model predicted the present").
         future_padding (str): What the target is for frames less than H before their episode's end: "mask"
             (none: those frames train the action loss only) or "last_frame" (the episode's final frame, which
             LeRobot repeats there: recorded episodes end at success, so it is the world after the task). With
@@ -179,7 +180,7 @@ class AWMVLAConfig(PreTrainedConfig):
     # World model
     global_alignment: bool = True  # Align future tokens with the EMA embedding of the future frame
     future_offset: int = 16  # H: frames ahead of the current one that the alignment target is taken from
-    global_target: str = "vl_tokens"  # Align with the future's "vl_tokens" or "camera_tokens" (vision only)
+    global_target: str = "camera_tokens"  # Align with the future's "camera_tokens" (scene) or "vl_tokens"
     future_padding: str = "mask"  # Target past the episode end: "mask" (none) or "last_frame" (final frame)
     object_alignment: bool | None = None  # Object alignment; None = on iff dataset has observation.objects.*
     object_target_source: str = "state"  # Object targets: "state" (pose + id) or "pixels" (EMA box tokens)
