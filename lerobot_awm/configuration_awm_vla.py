@@ -99,7 +99,7 @@ class AWMVLAConfig(PreTrainedConfig):
         object_target_source (str): "state" (object pose and identity) or "pixels" (EMA camera tokens pooled
             in each object's box, plus identity) for the object target embeddings.
         loss_weighting (str): "fixed" (the weights below), "mgda" (exact min-norm weights from per-loss
-            gradients of the shared parameters) or "mgda_ub" (gradients of the vision-language tokens: cheap).
+            gradients of the shared parameters) or "mgda_ub" (gradients of the shared representation: cheap).
         mgda_normalization (str): Gradient normalisation before the min-norm solve: "none" (the only one with
             the first-order no-increase guarantee, see loss_weighting.py), "l2" (directions only), "loss",
             "loss+".
@@ -184,7 +184,7 @@ class AWMVLAConfig(PreTrainedConfig):
     future_padding: str = "mask"  # Target past the episode end: "mask" (none) or "last_frame" (final frame)
     object_alignment: bool | None = None  # Object alignment; None = on iff dataset has observation.objects.*
     object_target_source: str = "state"  # Object targets: "state" (pose + id) or "pixels" (EMA box tokens)
-    loss_weighting: str = "mgda_ub"  # "fixed", "mgda" (exact, shared params) or "mgda_ub" (VL tokens)
+    loss_weighting: str = "mgda_ub"  # "fixed", "mgda" (exact, shared params) or "mgda_ub" (shared repr.)
     mgda_normalization: str = "l2"  # MGDA grad normalisation: "none" (exact guarantee), "l2", "loss", "loss+"
     mgda_normalized_step: bool = False  # MGDA loss weights lambda_i/n_i (step along normalised direction)
     global_alignment_weight: float = 0.2  # Weight of the global alignment loss when loss_weighting="fixed"

@@ -12,14 +12,15 @@ from .layers import AdaLNDiTBlock, TimestepEmbedding
 
 class DiTOutput(NamedTuple):
     velocity: Tensor  # (B, chunk, A)
-    future_activations: Tensor  # (B, M, D) the future tokens after block `alignment_layer`
+    aligned_hidden: Tensor  # (B, 1 + M + chunk, D) the sequence after block `alignment_layer`
+    future_activations: Tensor  # (B, M, D) its future-token part, which the alignment objectives read
 
 
 class FlowMatchingDiT(nn.Module):
     """Predicts the flow-matching velocity of a noised action chunk.
 
-    Also returns the future tokens' activations after block `alignment_layer`, which the alignment losses
-    read (FLARE reads after block 6 of 8). With `observation_conditioning` every block's
+    Also returns the hidden sequence after block `alignment_layer`, where the future-token activations
+    are read for alignment (FLARE reads after block 6 of 8). With `observation_conditioning` every block's
     adaptive norm reads the pooled vision-language tokens and the state besides the time (Diffusion Policy's
     FiLM conditioning), so the observation shapes every block directly, not only through cross-attention.
     """
@@ -88,4 +89,4 @@ class FlowMatchingDiT(nn.Module):
             if depth == self.alignment_layer:
                 aligned_hidden = x
         velocity = self.action_out(self.out_norm(x[:, -noisy_actions.shape[1]:]))  # (B, chunk, A)
-        return DiTOutput(velocity, aligned_hidden[:, 1 : 1 + self.num_future_tokens])
+        return DiTOutput(velocity, aligned_hidden, aligned_hidden[:, 1 : 1 + self.num_future_tokens])

@@ -6,23 +6,15 @@ The weights are n * lambda (lambda from the exact min-norm solver over the gradi
 optional normaliser, n losses), so they average 1 like an unweighted sum; this is Sener & Koltun's convention.
 With `step_along_normalized` they are lambda_i / n_i rescaled to average 1 instead: the step then follows the
 min-norm direction of the normalised gradients. The difference matters because the three losses' gradients
-are close to orthogonal (|cosine| < 0.2 over the shared parameters, the encoder's tokens and the DiT's middle
-layer alike; benchmarks/mgda_gradients.py): the min-norm point of orthogonal unit vectors weighs them equally,
-so with "l2" Sener & Koltun's weights stay at (1, 1, 1), a plain sum whose step the largest gradient
-dominates, while lambda_i / |g_i| gives every loss the same share of the step.
+are close to orthogonal (|cosine| <= 0.23 over the shared parameters, <= 0.2 on the encoder's tokens, ~0.01 on
+the DiT's middle layer; benchmarks/mgda_gradients.py): the min-norm point of orthogonal unit vectors weighs
+them equally, so with "l2" Sener & Koltun's weights stay at (1, 1, 1), a plain sum whose step the largest
+gradient dominates, while lambda_i / |g_i| gives every loss the same share of it.
 
-MGDA-UB differentiates the vision-language tokens the encoder hands the DiT, the one representation that
-every loss reads in full: at the DiT's middle layer the alignment losses read only the future-token positions
-while the action loss's gradient lies mostly on the action positions, so the cosines there are ~0 (< 0.001)
-whatever the losses do.
-
-The guarantee holds as stated only for loss_weighting="mgda" with mgda_normalization="none" and a plain
-gradient step: the step along -d, d = sum_i lambda_i g_i over the shared parameters, increases no loss to
-first order (<g_i, d> >= |d|^2). It does not hold for "mgda_ub" (gradients of the shared representation),
-for a normalisation (the step is then along sum_i lambda_i g_i, not the normalised min-norm direction), nor
-under Adam's per-parameter scaling or gradient clipping. Without normalisation the min-norm point leans
-towards the smallest gradient: on a CPU-sized model the flow-matching gradient is the largest by far and
-got weight ~0.03 in a Meta-World run, hence the default "l2" normalisation, which weighs directions only.
+MGDA-UB differentiates the DiT's sequence after block `alignment_layer`, the output of the layers every loss
+shares (Sener & Koltun's z): the action loss reads all of it through the blocks above, the alignment losses
+only its future-token positions. An earlier representation (e.g. the encoder's tokens) would cost one
+backward pass through the DiT per loss, for cosines as small.
 """
 
 from __future__ import annotations

@@ -201,7 +201,7 @@ class AWMVLAModel(nn.Module):
             losses,
             {name: out.has_targets for name, out in outputs.items()},
             self.shared_parameters,
-            context,  # every loss reads all of it (MGDA-UB's representation)
+            dit.aligned_hidden,
         )
         info: dict[str, float] = {}
         for out in outputs.values():

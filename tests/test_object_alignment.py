@@ -132,10 +132,9 @@ def test_normalized_step_gives_orthogonal_losses_equal_shares_of_the_step():
     assert unnormalized == pytest.approx(sener_koltun)  # n_i = 1: the two conventions agree
 
 
-def test_mgda_ub_differentiates_the_tokens_every_loss_reads():
-    """The logged cosines and weights are those of the losses' gradients w.r.t. the encoder's output tokens
-    (the alignment losses read only the future-token positions of the DiT's middle layer, so gradients taken
-    there are near-orthogonal whatever the losses do)."""
+def test_mgda_ub_weights_come_from_the_shared_layers_output():
+    """The logged cosines and weights are those of the losses' gradients w.r.t. the DiT's sequence after
+    block `alignment_layer` (MGDA-UB's z), here with the normalised step."""
     torch.manual_seed(0)
     policy = tiny_object_policy(loss_weighting="mgda_ub", mgda_normalized_step=True)
     batch = object_batch(policy)
@@ -143,20 +142,22 @@ def test_mgda_ub_differentiates_the_tokens_every_loss_reads():
     torch.optim.Adam(policy.parameters(), lr=1e-2).step()
     seen = {}
     model = policy.model
-    hooks = [model.vl_encoder.register_forward_hook(lambda m, i, out: seen.__setitem__("tokens", out))]
+    layer = model.action_head.blocks[policy.config.alignment_layer - 1]
+    hooks = [layer.register_forward_hook(lambda m, i, out: seen.__setitem__("shared", out))]
     for objective in (model.flow_matching, model.global_alignment, model.object_alignment):
         hooks.append(objective.register_forward_hook(lambda m, i, out: seen.__setitem__(m.name, out.loss)))
     _, info = policy.forward(batch)
     for hook in hooks:
         hook.remove()
     names = ["fm", "align", "obj"]
-    grads = [torch.autograd.grad(seen[n], seen["tokens"], retain_graph=True)[0].flatten() for n in names]
+    grads = [torch.autograd.grad(seen[n], seen["shared"], retain_graph=True)[0].flatten() for n in names]
     for i, j in [(0, 1), (0, 2), (1, 2)]:
         expected = torch.nn.functional.cosine_similarity(grads[i], grads[j], dim=0).item()
         assert info[f"grad_cos_{names[i]}_{names[j]}"] == pytest.approx(expected, abs=1e-5)
     lam = min_norm_weights(grads, normalize="l2").double() / torch.stack([g.norm() for g in grads]).double()
     expected_weights = (3 * lam / lam.sum()).tolist()
     assert [info[f"weight_{n}"] for n in names] == pytest.approx(expected_weights, rel=1e-4)
+    assert max(expected_weights) - min(expected_weights) > 0.05  # not the plain sum that "l2" alone gives
 
 
 def test_action_free_batch_trains_only_the_alignment_losses():
