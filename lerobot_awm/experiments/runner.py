@@ -378,16 +378,15 @@ class ExperimentRunner:
         save_freq = save_freq or self.experiment.save_freq
         self.log(f"== train {row.name} on {dataset.suite_spec}, seed {seed}, {steps} steps")
         load = os.getloadavg()[0]
+        log_file = train_dir.parent / "train.log"
         train_s = self.execute(
-            self.train_command(row, dataset, data_root, seed, train_dir, steps, save_freq),
-            train_dir.parent / "train.log",
+            self.train_command(row, dataset, data_root, seed, train_dir, steps, save_freq), log_file
         )
-        train_log = (train_dir.parent / "train.log").read_text(errors="replace")
         record = {
             "train_s": train_s,
             "load_avg_1min": load,
             "data_path": data_path(),
-            "loss_weighting": logged_loss_weighting(train_log),
+            "loss_weighting": logged_loss_weighting(log_file.read_text(errors="replace")),
         }
         write_json_atomically(done_file, record)
         return record
