@@ -102,6 +102,20 @@ DEFAULTS_BEFORE_FIELD: dict[str, Any] = {
 }
 
 
+# Tensor-name prefix of an earlier version whose module was replaced by one that cannot be built from its
+# weights -> (the replacement's prefix, what a file with the old tensors gets). On load the old tensors are
+# dropped, the replacement keeps the state a fresh policy has, and a warning says what that means.
+REPLACED_TENSORS: dict[str, tuple[str, str]] = {
+    "model.object_alignment.readout.net.": (
+        "model.object_alignment.readout.",
+        "its object readout is the MLP of earlier versions; the readout is now fit in closed form while "
+        "training, which an MLP's weights cannot give, so it starts empty (rationales read every slot as "
+        "empty). Fit it with `python -m lerobot_awm.refit_readout --policy-path ... --dataset-root <training "
+        "data> --out ...`",
+    ),
+}
+
+
 class CheckpointError(ValueError):
     """A checkpoint file that cannot be loaded as the policy its config describes."""
 
@@ -220,9 +234,21 @@ def state_dict_problems(module: nn.Module, tensors: dict[str, torch.Tensor]) -> 
     return problems
 
 
+def replace_earlier_tensors(
+    model: nn.Module, tensors: dict[str, torch.Tensor], model_file: str | os.PathLike
+) -> dict[str, torch.Tensor]:
+    """`tensors` with those of replaced modules (REPLACED_TENSORS) swapped for the fresh replacement's."""
+    for old, (new, meaning) in REPLACED_TENSORS.items():
+        if any(name.startswith(old) for name in tensors):
+            fresh = {n: v for n, v in model.state_dict().items() if n.startswith(new) and n not in tensors}
+            tensors = {n: v for n, v in tensors.items() if not n.startswith(old)} | fresh
+            logger.warning("awm_vla checkpoint %s: %s", model_file, meaning)
+    return tensors
+
+
 def load_verified_state_dict(model: nn.Module, model_file: str | os.PathLike, device: str) -> None:
     """Load model_file into model, refusing anything but a complete, intact, matching checkpoint."""
-    tensors = read_verified_tensors(model_file, device)
+    tensors = replace_earlier_tensors(model, read_verified_tensors(model_file, device), model_file)
     problems = state_dict_problems(model, tensors)
     if problems:
         raise CheckpointError(

@@ -21,7 +21,10 @@ activations (last Euler step) are compared with the real frame `future_offset` s
     (lerobot_awm.metrics);
   - scene_probe: how well each object's position now can be read linearly from the tokens of the online
     encoder (what the DiT sees) and of the EMA target (what alignment aims at), on held-out episodes of the
-    dataset, against each slot's mean position (`metrics.position_probe`).
+    dataset, against each slot's mean position (`metrics.position_probe`);
+  - object_probe: the same linear read of the future positions from Psi's predicted future object embeddings
+    and from the target embeddings of the future frame: what a readout could get out of the world model, to
+    tell a world model that does not know where objects go from a readout head that cannot read it.
 """
 
 from __future__ import annotations
@@ -33,34 +36,26 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
-from lerobot.datasets.factory import resolve_delta_timestamps
-from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot.policies.factory import make_pre_post_processors
 
 from .alignment import target_spread
 from .files import write_json_atomically
 from .metrics import matched_and_shuffled, mean_or_none, position_probe, readout_report
-from .modeling_awm_vla import AWMVLAPolicy
+from .offline import load_checkpoint, sample_frames
 
 
 def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, seed: int) -> dict:
     torch.manual_seed(seed)
-    policy = AWMVLAPolicy.from_pretrained(policy_path)
-    policy.config.device = "cpu"
+    policy, preprocessor = load_checkpoint(policy_path)
     cfg = policy.config
     if not cfg.uses_future_frames:
         raise ValueError(f"{policy_path}: a policy-only checkpoint has no world model to diagnose.")
-    preprocessor, _ = make_pre_post_processors(cfg, pretrained_path=policy_path)
-    repo_id = f"local/{Path(dataset_root).name}"
-    meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
-    dataset = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=resolve_delta_timestamps(cfg, meta))
-    chosen = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed))[:frames].tolist()
-    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, chosen), batch_size=batch_size)
+    loader = sample_frames(cfg, dataset_root, frames, batch_size, seed)
 
     align, align_shuffled, align_current, spreads, obj, obj_shuffled = [], [], [], [], [], []
     target_now_future = []
     real_now, real_future, predicted_now, predicted_future, present, presence_correct = [], [], [], [], [], []
     scene = {"online": [], "target": []}
+    future_objects = {"predicted": [], "target": []}  # (B, K * D) per batch
     episodes = []
     for raw in loader:
         with torch.inference_mode():
@@ -91,19 +86,21 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
             )
             obj += matched
             obj_shuffled += shuffled
+            future_objects["predicted"].append(probe.object_predicted[:, 1].flatten(1).numpy())
+            future_objects["target"].append(probe.object_target[:, 1].flatten(1).numpy())
             predicted_now.append(probe.readout_now["position"].numpy())
             predicted_future.append(probe.readout_future["position"].numpy())
             real_now.append(probe.object_pose[:, 0, :, :3].numpy())
             real_future.append(probe.object_pose[:, 1, :, :3].numpy())
             present.append(probe.object_present.numpy())
             presence_correct += (
-                ((probe.readout_now["presence_logit"] > 0) == probe.object_present[:, 0]).flatten().tolist()
+                ((probe.readout_now["presence"] >= 0.5) == probe.object_present[:, 0]).flatten().tolist()
             )
 
     report = {
         "policy": str(policy_path),
         "dataset": str(dataset_root),
-        "frames": len(chosen),
+        "frames": len(loader.dataset),
         "seed": seed,
         "horizon": cfg.future_offset,
         "align_cosine": mean_or_none(align),
@@ -132,6 +129,16 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
             name: position_probe(np.concatenate(tokens), positions, now_present, np.concatenate(episodes))
             for name, tokens in scene.items()
             if tokens
+        }
+        future_scored = np.concatenate(present).all(axis=1)  # present now and in the (unpadded) future frame
+        report["object_probe"] = {
+            name: position_probe(
+                np.concatenate(embeddings),
+                np.concatenate(real_future),
+                future_scored,
+                np.concatenate(episodes),
+            )
+            for name, embeddings in future_objects.items()
         }
     return report
 

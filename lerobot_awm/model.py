@@ -27,6 +27,7 @@ from .objectives import (
     GlobalAlignmentObjective,
     ObjectAlignmentObjective,
     ObjectiveOutput,
+    ObjectTargets,
     TargetView,
     TrainingPass,
 )
@@ -206,8 +207,6 @@ class AWMVLAModel(nn.Module):
         info: dict[str, float] = {}
         for out in outputs.values():
             info.update(out.info)
-            if out.probe_loss is not None:  # the readout head: no parameter in common with the others
-                loss = loss + out.probe_loss
         info.update({f"loss_{name}": value.item() for name, value in losses.items()})
         info.update({f"weight_{name}": value for name, value in weights.items()})
         info.update({f"grad_cos_{pair}": value for pair, value in gradient_cosines.items()})
@@ -252,3 +251,14 @@ class AWMVLAModel(nn.Module):
             probe.object_pose = objects.pose
             probe.readout_now, probe.readout_future = self.object_alignment.decode(activations)
         return probe
+
+    @torch.no_grad()
+    def fit_readout(self, batch: dict) -> None:
+        """Add a batch to the object readout's sums with Psi's predictions from the inference path (what
+        rationales read); training adds those of its own forward passes. Call it in eval mode."""
+        probe = self.probe(batch)
+        objects = read_objects(batch, self.object_alignment.box_cameras)
+        self.object_alignment.observe_readout(
+            objects, ObjectTargets(probe.object_target, probe.object_valid), probe.object_predicted,
+            probe.future_valid,
+        )

@@ -124,6 +124,22 @@ class AWMVLAPolicy(PreTrainedPolicy):
         self.eval()
         return self.model.probe(batch)
 
+    @torch.no_grad()
+    def refit_readout(self, batches) -> int:
+        """Fit the object readout afresh to `batches` (preprocessed, with future frames and object
+        annotations), on Psi's predictions as at inference; nothing else changes. For checkpoints whose
+        readout is empty (saved before the readout was fit in training) or to refit one on other data.
+        Returns the number of batches read."""
+        if not self.config.object_alignment:
+            raise ValueError("refit_readout: this policy has no object alignment, hence no object readout.")
+        self.eval()
+        self.model.object_alignment.readout.reset()
+        count = 0
+        for batch in batches:
+            self.model.fit_readout(batch)
+            count += 1
+        return count
+
     # --- rationales ----------------------------------------------------------------------------------
 
     @property

@@ -7,7 +7,8 @@ are produced without gradient, so the alignment cannot collapse them:
   - `pixels` source: the EMA target's camera tokens averaged inside the object's box in each camera,
     centred with a running mean per slot (alignment.TargetCentering), plus the same identity vector.
 Psi decodes the future-token activations into 2K per-object embeddings: K for the current frame and K for
-the frame H steps ahead, so that a rationale can say how each object moves between the two.
+the frame H steps ahead, so that a rationale can say how each object moves between the two; the readout reads
+them as positions, classes, boxes and presence.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
+from .distributed import all_reduce_sum_
 from .objects import OBJECT_VOCABULARY, POSE_DIM
 
 # Half the pose features per scale: the fine one tells close poses apart, the coarse one keeps the embedding
@@ -26,6 +28,10 @@ from .objects import OBJECT_VOCABULARY, POSE_DIM
 POSITION_BANDWIDTHS = (0.05, 0.25)  # m
 ROTATION_BANDWIDTHS = (0.5, 1.5)  # in rotation-matrix columns (0.5 is about 20 degrees about one axis)
 IDENTITY_SHARE = 0.25  # part of the cosine between two embeddings that comes from the object's class
+# The readout's running sums keep 0.99 of themselves per training step: about the last 100 steps count, so the
+# fit follows Psi while it learns and still rests on thousands of slots.
+READOUT_MEMORY = 0.99
+READOUT_RIDGE = 1e-3  # ridge strength, as a fraction of the Gram matrix's mean diagonal
 
 
 def quaternion_to_rotation_columns(quaternion: Tensor) -> Tensor:
@@ -121,33 +127,98 @@ class ObjectDecoder(nn.Module):
         return decoded[:, : self.num_objects], decoded[:, self.num_objects :]
 
 
+@dataclass
+class ReadoutTargets:
+    """What the readout is fit to, per slot (..., K): the annotations of the slots it reads."""
+
+    pose: Tensor  # (..., K, 7)
+    class_id: Tensor  # (..., K)
+    box_centers: Tensor  # (..., K, C, 2)
+    box_visible: Tensor  # (..., K, C) bool
+    valid: Tensor  # (..., K) bool: present and unpadded (position, class and boxes are known)
+    present: Tensor  # (..., K) bool: the presence label
+    unpadded: Tensor  # (..., K) bool: presence is known on every slot of an unpadded frame
+
+
 class ObjectReadout(nn.Module):
-    """Maps an object embedding to interpretable quantities: world position, class, box centre per camera,
+    """Reads an object embedding as interpretable quantities: world position, class, box centre per camera,
     and whether the slot holds an object at all (Psi decodes every slot; a rationale must not speak of empty
     ones).
 
-    Trained on target-side embeddings and on Psi's predictions of them (both detached: a probe, it changes
-    nothing upstream), then applied to Psi's predictions at inference, so a rationale can be checked against
-    the real future. Its input is L2-normalised because the alignment
-    is a cosine: Psi matches the target's direction, not its norm.
+    A linear map from the unit embedding and a one-hot of the slot (which gives every slot its own offset),
+    solved in closed form (ridge regression) from running sums of the training batches' target embeddings
+    and Psi's predictions of them, next to their annotations. It takes no gradient: it changes nothing
+    upstream, not even through lerobot-train's clipping of the total gradient norm, and it cannot lag behind
+    the policy in a short run as a head trained by the policy's optimizer does. The sums decay by
+    READOUT_MEMORY per training step, so that the fit follows Psi as it learns; under torch.distributed they
+    are those of the global batch, identical on every process. Each output is fit on the slots where it is
+    known: position and class on valid objects, a camera's box centre where that camera sees the object,
+    presence on every slot of an unpadded frame.
     """
 
-    def __init__(self, dim: int, num_cameras: int):
+    def __init__(self, dim: int, num_objects: int, num_cameras: int):
         super().__init__()
-        self.num_cameras = num_cameras
-        self.net = nn.Sequential(nn.Linear(dim, dim // 2), nn.GELU(approximate="tanh"),
-                                 nn.Linear(dim // 2, 3 + len(OBJECT_VOCABULARY) + 2 * num_cameras + 1))
+        self.num_objects, self.num_cameras = num_objects, num_cameras
+        groups = [0] * (3 + len(OBJECT_VOCABULARY))  # position and class: valid objects
+        groups += [1 + camera for camera in range(num_cameras) for _ in range(2)]  # box centres: seen there
+        groups += [1 + num_cameras]  # presence: every slot of an unpadded frame
+        features = dim + num_objects
+        self.register_buffer("output_group", torch.tensor(groups), persistent=False)  # (O,)
+        self.register_buffer("gram", torch.zeros(num_cameras + 2, features, features))  # (G, F, F)
+        self.register_buffer("moments", torch.zeros(features, len(groups)))  # (F, O)
+
+    def _features(self, embeddings: Tensor) -> Tensor:  # (..., K, D) -> (..., K, D + K)
+        slots = torch.eye(self.num_objects, dtype=embeddings.dtype, device=embeddings.device)
+        return torch.cat([F.normalize(embeddings, dim=-1), slots.expand(*embeddings.shape[:-1], -1)], dim=-1)
+
+    def weights(self) -> Tensor:
+        """The ridge solution (F, O) of the current sums: zero before any training step."""
+        gram = self.gram.double()  # (G, F, F)
+        eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
+        strength = READOUT_RIDGE * gram.diagonal(dim1=1, dim2=2).mean(-1).clamp(min=1e-12)  # (G,)
+        solved = torch.linalg.solve(gram + strength[:, None, None] * eye, self.moments.double())  # (G, F, O)
+        columns = torch.arange(self.moments.shape[1], device=gram.device)
+        return solved[self.output_group, :, columns].T.to(self.moments.dtype)  # each output from its group
 
     def forward(self, embeddings: Tensor) -> dict[str, Tensor]:  # (..., K, D)
-        out = self.net(F.normalize(embeddings, dim=-1))
+        out = self._features(embeddings) @ self.weights()  # (..., K, O)
         v = len(OBJECT_VOCABULARY)
         return {
             "position": out[..., :3],  # (..., K, 3) metres
-            "class_logits": out[..., 3 : 3 + v],  # (..., K, V)
+            "class_scores": out[..., 3 : 3 + v],  # (..., K, V) about 1 for the class, 0 for the others
             # (..., K, C, 2) image fractions
             "box_center": out[..., 3 + v : -1].unflatten(-1, (self.num_cameras, 2)),
-            "presence_logit": out[..., -1],  # (..., K)
+            "presence": out[..., -1],  # (..., K) about 1 where the slot holds an object, 0 where not
         }
+
+    def reset(self) -> None:
+        """Forget every slot seen: the readout reads zeros until it observes again."""
+        self.gram.zero_()
+        self.moments.zero_()
+
+    @torch.no_grad()
+    def observe(self, embeddings: list[Tensor], targets: ReadoutTargets) -> None:
+        """One training step's sums: each of `embeddings` (..., K, D) next to the annotations `targets` (...,
+        K) of the same slots."""
+        v = len(OBJECT_VOCABULARY)
+        classes = F.one_hot(targets.class_id.long().clamp(0, v - 1), v)  # (..., K, V)
+        dtype = targets.pose.dtype
+        outputs = torch.cat(
+            [targets.pose[..., :3], classes.to(dtype), targets.box_centers.flatten(-2),
+             targets.present.to(dtype)[..., None]], dim=-1,
+        ).flatten(0, -2)  # (N, O)
+        known = torch.cat(
+            [targets.valid[..., None], targets.box_visible & targets.valid[..., None],
+             targets.unpadded[..., None]], dim=-1,
+        ).flatten(0, -2).to(dtype)  # (N, G): which outputs each slot knows
+        gram, moments = torch.zeros_like(self.gram), torch.zeros_like(self.moments)
+        for embedding in embeddings:
+            features = self._features(embedding.detach()).flatten(0, -2)  # (N, F)
+            gram += torch.einsum("ng,nf,nh->gfh", known, features, features)
+            moments += features.T @ (outputs * known[:, self.output_group])
+        all_reduce_sum_(gram, moments)
+        self.gram.mul_(READOUT_MEMORY).add_(gram)
+        self.moments.mul_(READOUT_MEMORY).add_(moments)
 
 
 def masked_object_cosine(predicted: Tensor, target: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
@@ -156,36 +227,3 @@ def masked_object_cosine(predicted: Tensor, target: Tensor, valid: Tensor) -> tu
     weight = valid.to(cosine.dtype)
     count = weight.sum().clamp(min=1.0)
     return ((1.0 - cosine) * weight).sum() / count, (cosine.detach() * weight).sum() / count
-
-
-@dataclass
-class ReadoutTargets:
-    """What the readout head is supervised with, per slot (B, K): the annotations of one frame, flattened."""
-
-    pose: Tensor  # (B, K, 7)
-    class_id: Tensor  # (B, K)
-    box_centers: Tensor  # (B, K, C, 2)
-    box_visible: Tensor  # (B, K, C) bool
-    valid: Tensor  # (B, K) bool: present and unpadded (position, class and boxes are scored)
-    present: Tensor  # (B, K) bool: the presence label
-    unpadded: Tensor  # (B, K) bool: presence is scored on every slot of an unpadded frame
-
-
-def readout_loss(readout: ObjectReadout, embeddings: Tensor, targets: ReadoutTargets) -> Tensor:
-    """Supervise the readout on detached object embeddings (B, K, D) (targets, or Psi's predictions):
-    position, class and boxes of valid objects, and presence over every slot of an unpadded frame."""
-    out = readout(embeddings.detach())
-    weight = targets.valid.to(embeddings.dtype)
-    count = weight.sum().clamp(min=1.0)
-    position = ((out["position"] - targets.pose[..., :3]) ** 2).sum(-1)  # (B, K)
-    classes = F.cross_entropy(
-        out["class_logits"].flatten(0, 1), targets.class_id.long().clamp(min=0).flatten(), reduction="none"
-    )
-    visible = targets.box_visible.to(embeddings.dtype) * weight.unsqueeze(-1)  # (B, K, C)
-    center_errors = ((out["box_center"] - targets.box_centers) ** 2).sum(-1)  # (B, K, C)
-    centers = (center_errors * visible).sum() / visible.sum().clamp(min=1.0)
-    presence = F.binary_cross_entropy_with_logits(out["presence_logit"], targets.present.to(embeddings.dtype),
-                                                  reduction="none")
-    scored = targets.unpadded.to(embeddings.dtype)
-    presence = (presence * scored).sum() / scored.sum().clamp(min=1.0)
-    return ((position + classes.view_as(position)) * weight).sum() / count + centers + presence

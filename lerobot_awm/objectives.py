@@ -29,7 +29,6 @@ from .object_alignment import (
     ReadoutTargets,
     masked_object_cosine,
     pool_tokens_in_boxes,
-    readout_loss,
 )
 from .vision import TokenLayout
 
@@ -65,7 +64,6 @@ class ObjectiveOutput:
     loss: Tensor  # scalar, to be weighted by the loss weighting
     has_targets: bool  # False: nothing in this batch to learn from (every target padded or absent)
     info: dict[str, float] = field(default_factory=dict)
-    probe_loss: Tensor | None = None  # a head trained beside the policy, outside the weighting (the readout)
 
 
 class FlowMatchingObjective(nn.Module):
@@ -164,7 +162,7 @@ class ObjectAlignmentObjective(nn.Module):
             dim=config.hidden_dim,
             out_dim=config.hidden_dim,
         )
-        self.readout = ObjectReadout(config.hidden_dim, len(self.box_cameras))
+        self.readout = ObjectReadout(config.hidden_dim, config.num_objects, len(self.box_cameras))
 
     def predict(self, future_activations: Tensor) -> Tensor:  # (B, M, D) -> (B, 2, K, D)
         return torch.stack(self.decoder(future_activations), dim=1)
@@ -172,12 +170,10 @@ class ObjectAlignmentObjective(nn.Module):
     @torch.no_grad()
     def decode(self, future_activations: Tensor) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         """Psi, then the readout: (B, M, D) -> readouts of the current and of the future frame's K objects."""
-        now, future = self.decoder(future_activations)  # (B, K, D) each
-        readouts = self.readout(torch.cat([now, future], dim=1))  # one pass over the 2K slots
-        k = now.shape[1]
+        readouts = self.readout(self.predict(future_activations))  # (B, 2, K, ...): both frames at once
         return (
-            {name: value[:, :k].cpu() for name, value in readouts.items()},
-            {name: value[:, k:].cpu() for name, value in readouts.items()},
+            {name: value[:, 0].cpu() for name, value in readouts.items()},
+            {name: value[:, 1].cpu() for name, value in readouts.items()},
         )
 
     def targets(
@@ -215,27 +211,33 @@ class ObjectAlignmentObjective(nn.Module):
         loss, mean_cosine = masked_object_cosine(
             predicted.flatten(1, 2), targets.embeddings.flatten(1, 2), valid
         )
-        # The readout learns to read both the targets and Psi's (detached) predictions of them, so that it is
-        # calibrated on what it reads at inference; no gradient reaches Psi or the policy through it.
-        supervision = self._readout_targets(objects, targets.valid, future_valid)
-        loss_readout = (
-            sum(
-                readout_loss(self.readout, embeddings.flatten(1, 2), supervision)
-                for embeddings in (targets.embeddings, predicted)
-            )
-            / 2
-        )
         info = {
             "obj_cosine": mean_cosine.item(),
-            "loss_readout": loss_readout.item(),
             "obj_valid_fraction": valid.float().mean().item(),
         }
+        if self.training:
+            # Scored before this batch enters the readout's sums: an error on slots it has not been fit to.
+            future_known = targets.valid[:, 1]  # (B, K)
+            if bool(future_known.any()):
+                read = self.readout(predicted[:, 1].detach())["position"]  # (B, K, 3)
+                errors = (read - objects.pose[:, 1, :, :3]).norm(dim=-1)[future_known]
+                info["readout_future_error_m"] = errors.mean().item()
+            self.observe_readout(objects, targets, predicted, future_valid)
         has_targets = bool(valid.any())
         if has_targets:
             info["obj_target_spread"] = target_spread(
                 targets.embeddings.flatten(0, 1), targets.valid.flatten(0, 1)
             )
-        return ObjectiveOutput(loss, has_targets, info, probe_loss=loss_readout)
+        return ObjectiveOutput(loss, has_targets, info)
+
+    @torch.no_grad()
+    def observe_readout(
+        self, objects: ObjectAnnotations, targets: ObjectTargets, predicted: Tensor, future_valid: Tensor
+    ) -> None:
+        """Add one batch to the readout's sums: the target embeddings and Psi's predictions (B, 2, K, D) of
+        them, so that it is calibrated on what it reads at inference, next to the annotations."""
+        supervision = self._readout_targets(objects, targets.valid, future_valid)
+        self.readout.observe([targets.embeddings, predicted], supervision)
 
     def _readout_targets(
         self, objects: ObjectAnnotations, valid: Tensor, future_valid: Tensor
@@ -253,14 +255,14 @@ class ObjectAlignmentObjective(nn.Module):
             centers = pose.new_zeros((*pose.shape[:3], 0, 2))
             visible = torch.zeros(centers.shape[:-1], dtype=torch.bool, device=pose.device)
         unpadded = torch.stack([torch.ones_like(future_valid), future_valid], dim=1)[..., None]  # (B, 2, 1)
-        return ReadoutTargets(
-            pose=pose.flatten(1, 2),
-            class_id=objects.class_id.flatten(1, 2),
-            box_centers=centers.flatten(1, 2),
-            box_visible=visible.flatten(1, 2),
-            valid=valid.flatten(1, 2),
-            present=objects.present.flatten(1, 2),
-            unpadded=unpadded.expand_as(objects.present).flatten(1, 2),
+        return ReadoutTargets(  # (B, 2, K, ...): the current and the future frame
+            pose=pose,
+            class_id=objects.class_id,
+            box_centers=centers,
+            box_visible=visible,
+            valid=valid,
+            present=objects.present,
+            unpadded=unpadded.expand_as(objects.present),
         )
 
     def _pool_objects(self, camera_tokens: Tensor, boxes: list[Tensor]) -> tuple[Tensor, Tensor]:

@@ -40,12 +40,13 @@ def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras
                       move_threshold: float) -> list[dict]:
     """Readouts of the decoded current and future object embeddings -> one rationale dict per sample.
 
-    now / future: ObjectReadout outputs with position (B, K, 3), class_logits (B, K, V), box_center
-    (B, K, C, 2), presence_logit (B, K). Slots read as empty (presence below one half now) are listed but
-    never said to move.
+    now / future: ObjectReadout outputs with position (B, K, 3), class_scores (B, K, V), box_center
+    (B, K, C, 2), presence (B, K). Slots read as empty (presence below one half now) are listed but never said
+    to move. The linear readout's scores aim at 1 and 0, so they are clipped to [0, 1] to be read as
+    confidences.
     """
-    confidence, classes = (t.numpy() for t in future["class_logits"].float().softmax(-1).max(-1))  # (B, K)
-    presence = now["presence_logit"].float().sigmoid().numpy()  # (B, K)
+    confidence, classes = (t.numpy() for t in future["class_scores"].float().clamp(0, 1).max(-1))  # (B, K)
+    presence = now["presence"].float().clamp(0, 1).numpy()  # (B, K)
     p_now, p_future = now["position"].float().numpy(), future["position"].float().numpy()  # (B, K, 3)
     c_now, c_future = now["box_center"].float().numpy(), future["box_center"].float().numpy()  # (B, K, C, 2)
     moved = np.linalg.norm(p_future - p_now, axis=-1)  # (B, K)

@@ -53,8 +53,8 @@ def _run_expert(env, seed):
 
 def test_registration_module_imports_no_simulator():
     """`aloha.config` and `aloha.tasks` are imported with the package: their module-level imports must stay
-    light (simulator modules are imported when an env is built). The runtime check in a fresh interpreter is
-    the slow test."""
+    light (simulator modules are imported when an env is built). test_cli.py checks it at run time, in a
+    fresh interpreter."""
     import ast
     import inspect
 
@@ -78,16 +78,6 @@ def test_registration_module_imports_no_simulator():
     assert not {m for m in top_level for h in heavy if m == h or m.startswith(h + ".")}
     assert isinstance(make_env_config("awm_aloha", task="insertion"), AwmAlohaEnv)
     assert get_suite("aloha") is SUITE
-
-
-@pytest.mark.slow
-def test_package_import_registers_env_without_simulators():
-    code = (
-        "import sys, lerobot_awm; from lerobot.envs.configs import EnvConfig;"
-        "assert 'awm_aloha' in EnvConfig.get_known_choices();"
-        "bad = [m for m in ('mujoco', 'gym_aloha', 'dm_control') if m in sys.modules]; assert not bad, bad"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
 
 
 def test_task_names_and_phrasing_splits():

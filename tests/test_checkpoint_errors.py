@@ -279,3 +279,31 @@ def test_resume_config_with_an_unknown_policy_field_names_it(tmp_path):
     with pytest.raises(Exception, match="`future_loss`"):  # draccus' DecodingError
         with draccus.config_type("json"):
             draccus.parse(TrainPipelineConfig, config_path=str(path), args=[])
+
+
+def test_an_earlier_mlp_readout_loads_empty_with_a_warning_and_can_be_refit(tmp_path, caplog):
+    """Checkpoints from before the closed-form readout carry an MLP's weights, which cannot give its sums."""
+    from policy_helpers import tiny_object_policy
+    from test_object_alignment import object_batch
+
+    policy = tiny_object_policy()
+    batch = object_batch(policy)
+    policy.train()
+    policy.forward(batch)  # the readout observes one batch
+    policy.save_pretrained(tmp_path)
+    prefix = "model.object_alignment.readout."
+    tensors = load_file(tmp_path / "model.safetensors")
+    earlier = {name: value for name, value in tensors.items() if not name.startswith(prefix)}
+    earlier |= {f"{prefix}net.0.weight": torch.ones(16, 32), f"{prefix}net.0.bias": torch.ones(16)}
+    save_file(earlier, tmp_path / "model.safetensors")
+    with caplog.at_level(logging.WARNING):
+        loaded = AWMVLAPolicy.from_pretrained(tmp_path)
+    assert "object readout is the MLP of earlier versions" in caplog.text and "refit_readout" in caplog.text
+    readout = loaded.model.object_alignment.readout
+    assert not readout.gram.any() and not readout.moments.any()
+    state = {name: value.clone() for name, value in loaded.state_dict().items()}
+    for name, value in state.items():
+        if not name.startswith(prefix):
+            assert torch.equal(value, policy.state_dict()[name]), name
+    assert loaded.refit_readout([batch, batch]) == 2 and readout.gram.any()
+    assert all(torch.equal(v, loaded.state_dict()[n]) for n, v in state.items() if not n.startswith(prefix))

@@ -1,26 +1,44 @@
-"""LeRobot's own CLIs and factory find and run the plugin (fresh subprocesses, as a user would)."""
+"""LeRobot's own CLIs and factory find and run the plugin, in a fresh process as a user would.
+
+Every process that imports LeRobot spends 15-25 s here on imports alone, so the checks that need nothing but
+a fresh interpreter share one (`fresh_process`): this file, run as a script, imports the package first (the
+env-import and MUJOCO_GL checks need a clean interpreter), builds an env, resolves the plugin through
+LeRobot's factory, and then calls the entry points that the `lerobot-train` and `lerobot-eval` console
+scripts call, with a user's arguments and their terminal output captured per call.
+"""
 
 import json
 import os
 import subprocess
 import sys
+import traceback
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from lerobot_awm.training_plot import parse_training_log
-
+HERE = Path(__file__).resolve()
 BIN = Path(sys.executable).parent
 TINY_POLICY_FLAGS = [
     "--policy.hidden_dim=32", "--policy.num_heads=2", "--policy.cnn_channels=[8,16]",
     "--policy.num_vl_queries=8", "--policy.num_future_tokens=8", "--policy.dit_layers=4",
     "--policy.alignment_layer=3", "--policy.future_offset=4",
 ]
+SIMULATORS = ("mujoco", "metaworld", "gym_aloha", "dm_control")
+# (name, console script, arguments): lerobot-train's calls first, as lerobot-eval's configures logging.
+CLI_CALLS = [
+    ("train_help", "lerobot-train", ["--policy.type=awm_vla", "--help"]),
+    ("hidden_dim", "lerobot-train",
+     ["--policy.type=awm_vla", "--policy.hidden_dim=130", "--policy.num_heads=4"]),
+    ("loss_weighting", "lerobot-train", ["--policy.type=awm_vla", "--policy.loss_weighting=magic"]),
+    ("render_size", "lerobot-eval",
+     ["--policy.path=unused", "--env.type=awm_metaworld", "--env.render_size=8"]),
+]
 
 
-def run_cli(args, cwd, timeout=600):
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "2", "WANDB_MODE": "disabled"}
+def run_cli(args, cwd, timeout=600, environment=None):
+    base = os.environ if environment is None else environment
+    env = {**base, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "2", "WANDB_MODE": "disabled"}
     result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     assert result.returncode == 0, (
         f"{' '.join(map(str, args))} failed:\n{result.stdout[-3000:]}\n{result.stderr[-6000:]}"
@@ -56,33 +74,6 @@ def make_pusht_like_dataset(root: Path, episodes: int = 2, length: int = 12):
     return root
 
 
-def test_train_help_lists_every_field_with_its_explanation(tmp_path):
-    out = run_cli([BIN / "lerobot-train", "--policy.type=awm_vla", "--help"], cwd=tmp_path).stdout
-    for field, words in [("future_offset", "frames ahead"),
-                         ("global_alignment_weight", "Weight of the global"),
-                         ("ema_decay", "EMA rate"), ("num_future_tokens", "future tokens"),
-                         ("alignment_layer", "read after")]:
-        assert f"--policy.{field}" in out and words in out, field
-
-
-def test_factory_resolves_config_policy_and_processors(tmp_path):
-    code = """
-from lerobot.utils.import_utils import register_third_party_plugins
-register_third_party_plugins()
-from lerobot.policies.factory import get_policy_class, make_policy_config, make_pre_post_processors
-from lerobot.configs.types import FeatureType, PolicyFeature
-cfg = make_policy_config("awm_vla", device="cpu", input_features={
-    "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
-    "observation.state": PolicyFeature(FeatureType.STATE, (2,))},
-    output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))})
-cls = get_policy_class("awm_vla")
-pre, post = make_pre_post_processors(cfg)
-print(type(cfg).__name__, cls.__name__, cls.__module__, pre.name, post.name)
-"""
-    out = run_cli([sys.executable, "-c", code], cwd=tmp_path).stdout.split()
-    assert out[:3] == ["AWMVLAConfig", "AWMVLAPolicy", "lerobot_awm.modeling_awm_vla"]
-
-
 @pytest.mark.slow
 def test_lerobot_train_then_lerobot_eval_end_to_end(tmp_path):
     dataset_root = make_pusht_like_dataset(tmp_path / "data")
@@ -93,6 +84,8 @@ def test_lerobot_train_then_lerobot_eval_end_to_end(tmp_path):
         "--steps=3", "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1",
         "--wandb.enable=false", *TINY_POLICY_FLAGS,
     ], cwd=tmp_path)
+    from lerobot_awm.training_plot import parse_training_log
+
     logged = parse_training_log(trained.stdout + trained.stderr)  # every sub-loss and weight, as numbers
     for name in ("loss", "loss_fm", "loss_align", "weight_fm", "weight_align", "align_cosine"):
         assert [step for step, _ in logged[name]] == [1, 2, 3], name
@@ -114,18 +107,122 @@ def test_lerobot_train_then_lerobot_eval_end_to_end(tmp_path):
     assert info["overall"]["n_episodes"] == 1
 
 
-@pytest.mark.parametrize(("cli", "flags", "words"), [
-    ("lerobot-train", ["--policy.type=awm_vla", "--policy.hidden_dim=130", "--policy.num_heads=4"],
-     "`num_heads` = 4; expected a divisor of hidden_dim=130"),
-    ("lerobot-train", ["--policy.type=awm_vla", "--policy.loss_weighting=magic"],
-     "`loss_weighting` = 'magic'; expected one of ('fixed', 'mgda', 'mgda_ub')"),
-    ("lerobot-eval", ["--policy.path=unused", "--env.type=awm_metaworld", "--env.render_size=8"],
-     "render_size: expected an int in [32, 512] (pixels), got 8"),
+@pytest.fixture(scope="module")
+def fresh_process(tmp_path_factory):
+    """What one fresh interpreter saw (see `fresh_process_checks`), read from the JSON it wrote."""
+    out = tmp_path_factory.mktemp("fresh")
+    headless = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    run_cli([sys.executable, HERE, "--fresh-process", out], cwd=out, environment=headless)
+    return json.loads((out / "report.json").read_text())
+
+
+def test_package_import_registers_envs_without_simulators_or_environment_variables(fresh_process):
+    imported = fresh_process["import"]
+    assert {"awm_metaworld", "awm_aloha"} <= set(imported["env_types"])
+    assert imported["simulators"] == [] and not imported["sets_mujoco_gl"]
+
+
+def test_building_an_env_picks_egl_before_mujoco_is_imported(fresh_process):
+    """lerobot-eval renders on a headless machine: building an env sets MUJOCO_GL=egl, not the import."""
+    assert fresh_process["env"] == {"MUJOCO_GL": "egl", "gl_context": "mujoco.egl"}
+
+
+def test_factory_resolves_config_policy_and_processors(fresh_process):
+    assert fresh_process["factory"] == [
+        "AWMVLAConfig", "AWMVLAPolicy", "lerobot_awm.modeling_awm_vla", "policy_preprocessor",
+        "policy_postprocessor",
+    ]
+
+
+def test_train_help_lists_every_field_with_its_explanation(fresh_process):
+    call = fresh_process["cli"]["train_help"]
+    assert call["exit"] == 0
+    for field, words in [("future_offset", "frames ahead"),
+                         ("global_alignment_weight", "Weight of the global"),
+                         ("ema_decay", "EMA rate"), ("num_future_tokens", "future tokens"),
+                         ("alignment_layer", "read after")]:
+        assert f"--policy.{field}" in call["output"] and words in call["output"], field
+
+
+@pytest.mark.parametrize(("call", "words"), [
+    ("hidden_dim", "`num_heads` = 4; expected a divisor of hidden_dim=130"),
+    ("loss_weighting", "`loss_weighting` = 'magic'; expected one of ('fixed', 'mgda', 'mgda_ub')"),
+    ("render_size", "render_size: expected an int in [32, 512] (pixels), got 8"),
 ])
-def test_config_errors_reach_the_cli_user_in_our_words(tmp_path, cli, flags, words):
+def test_config_errors_reach_the_cli_user_in_our_words(fresh_process, call, words):
     # draccus would otherwise end with "Couldn't instantiate class ... using the given arguments" alone.
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
-    dataset = ["--dataset.repo_id=local/none", f"--dataset.root={tmp_path / 'none'}"]
-    args = [BIN / cli, *flags, *(dataset if cli == "lerobot-train" else [])]
-    result = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
-    assert result.returncode != 0 and words in result.stdout + result.stderr
+    result = fresh_process["cli"][call]
+    assert result["exit"] != 0 and words in result["output"], result
+
+
+# --- the fresh process ---------------------------------------------------------------------------------
+
+
+def call_entry_point(script: str, args: list[str], log: Path) -> int:
+    """Run a console script's entry point as the script would (`sys.exit(main())`), with its stdout and
+    stderr (file descriptors 1 and 2: logging and C code too) written to `log`. Returns the exit code."""
+    import importlib.metadata
+
+    (entry,) = importlib.metadata.entry_points(group="console_scripts", name=script)
+    sys.argv = [script, *args]
+    saved = os.dup(1), os.dup(2)
+    with log.open("w") as sink:
+        sys.stdout.flush(), sys.stderr.flush()
+        os.dup2(sink.fileno(), 1), os.dup2(sink.fileno(), 2)
+        try:
+            entry.load()()
+            code = 0
+        except SystemExit as stop:
+            code = stop.code if isinstance(stop.code, int) else (0 if stop.code is None else 1)
+        except Exception:  # what the interpreter does with an uncaught exception: a traceback, exit 1
+            traceback.print_exc()
+            code = 1
+        finally:
+            sys.stdout.flush(), sys.stderr.flush()
+            os.dup2(saved[0], 1), os.dup2(saved[1], 2)
+    return code
+
+
+def fresh_process_checks(out: Path) -> None:
+    import lerobot_awm  # noqa: F401, I001  (first: no LeRobot module is imported yet)
+    from lerobot.envs.configs import EnvConfig
+
+    report = {"import": {
+        "env_types": sorted(EnvConfig.get_known_choices()),
+        "simulators": [m for m in SIMULATORS if m in sys.modules],
+        "sets_mujoco_gl": "MUJOCO_GL" in os.environ,
+    }}
+    from lerobot.envs.factory import make_env, make_env_config
+
+    make_env(make_env_config("awm_metaworld", task="reach", render_size=32), n_envs=1)
+    import mujoco
+
+    report["env"] = {"MUJOCO_GL": os.environ.get("MUJOCO_GL"), "gl_context": mujoco.GLContext.__module__}
+
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.factory import get_policy_class, make_policy_config, make_pre_post_processors
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    config = make_policy_config("awm_vla", device="cpu", input_features={
+        "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (2,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))})
+    policy_class = get_policy_class("awm_vla")
+    preprocessor, postprocessor = make_pre_post_processors(config)
+    report["factory"] = [type(config).__name__, policy_class.__name__, policy_class.__module__,
+                         preprocessor.name, postprocessor.name]
+
+    dataset = ["--dataset.repo_id=local/none", f"--dataset.root={out / 'none'}"]
+    report["cli"] = {}
+    for name, script, args in CLI_CALLS:
+        log = out / f"{name}.log"
+        code = call_entry_point(script, [*args, *(dataset if script == "lerobot-train" else [])], log)
+        report["cli"][name] = {"exit": code, "output": log.read_text()}
+    (out / "report.json").write_text(json.dumps(report))
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] != ["--fresh-process"]:
+        raise SystemExit(f"usage: {sys.argv[0]} --fresh-process OUT_DIR")
+    fresh_process_checks(Path(sys.argv[2]))

@@ -89,6 +89,7 @@ class FakeCLIs:
                 "align_cosine_shuffled": 0.5,
                 "align_target_current_vs_future": 0.95,
                 "scene_probe": {"target": {"position_error_m": 0.03, "slot_mean_error_m": 0.06}},
+                "object_probe": {"predicted": {"position_error_m": 0.02, "slot_mean_error_m": 0.08}},
             }
             Path(flags["out"]).write_text(json.dumps({**report, "frames": int(flags["frames"])}))
         elif command[0].endswith("lerobot-eval"):
@@ -277,6 +278,7 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_with_alignment(tmp_
     world = next(c["world_model"] for c in cells.values() if "world_model" in c)
     assert world["align_cosine"] == 0.9 and world["direction_cosine"] is None
     assert world["target_probe_error_ratio"] == pytest.approx(0.5)
+    assert world["predicted_object_probe_error_ratio"] == pytest.approx(0.25)
     recordings = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.envs.recording"]]
     assert len(recordings) == 2  # the training data, then the held-out episodes once
     heldout = recordings[1]

@@ -3,8 +3,6 @@
 import ast
 import itertools
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -16,7 +14,7 @@ import pytest
 pytest.importorskip("metaworld")
 import mujoco
 from lerobot.envs.configs import EnvConfig
-from lerobot.envs.factory import make_env, make_env_config
+from lerobot.envs.factory import make_env
 from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, preprocess_observation
 from lerobot.utils.constants import ACTION
 from suite_helpers import expert_episode, vector_expert_episode
@@ -38,7 +36,7 @@ def _env(task="reach", **kwargs):
 
 
 def test_registration_modules_do_not_import_simulators():
-    """Modules imported with the package (a fast static check; the slow test below does the real import)."""
+    """Modules imported with the package (a static check; test_cli.py does the real import)."""
     heavy = {"mujoco", "metaworld", "gymnasium", "gym_aloha"}
     modules = ["envs/__init__.py", "envs/suites.py", "envs/config.py", "objects.py"]
     modules += [f"envs/metaworld/{name}.py" for name in ("__init__", "config", "tasks")]
@@ -48,32 +46,6 @@ def test_registration_modules_do_not_import_simulators():
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
             names += [node.module or ""] if isinstance(node, ast.ImportFrom) else []
             assert not {n.split(".")[0] for n in names} & heavy, f"{module} imports {names} at module level"
-
-
-@pytest.mark.slow
-def test_package_import_registers_env_without_simulators():
-    code = (
-        "import sys, lerobot_awm; from lerobot.envs.configs import EnvConfig;"
-        "assert 'awm_metaworld' in EnvConfig.get_known_choices();"
-        "assert 'mujoco' not in sys.modules and 'metaworld' not in sys.modules, 'simulator imported'"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
-    assert isinstance(make_env_config("awm_metaworld", task="push"), AwmMetaWorldEnv)
-
-
-def test_package_import_leaves_mujoco_gl_to_env_building():
-    """Importing the package sets no environment variable; building an env through LeRobot's factory picks
-    EGL on a headless machine before MuJoCo is imported, so that lerobot-eval renders without a display."""
-    code = (
-        "import os, sys, lerobot_awm\n"
-        "assert 'MUJOCO_GL' not in os.environ and 'mujoco' not in sys.modules\n"
-        "from lerobot.envs.factory import make_env, make_env_config\n"
-        "make_env(make_env_config('awm_metaworld', task='reach', render_size=32), n_envs=1)\n"
-        "import mujoco\n"
-        "assert os.environ['MUJOCO_GL'] == 'egl' and mujoco.GLContext.__module__ == 'mujoco.egl'\n"
-    )
-    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=300, env=env)
 
 
 def test_suites_and_task_names():

@@ -17,7 +17,7 @@ from policy_helpers import (
 
 from lerobot_awm.loss_weighting import combine_losses
 from lerobot_awm.mgda import min_norm_weights
-from lerobot_awm.object_alignment import ObjectReadout, ReadoutTargets, readout_loss
+from lerobot_awm.object_alignment import ObjectReadout, ReadoutTargets
 from lerobot_awm.rationale import decode_rationales, draw_rationale
 
 
@@ -44,11 +44,12 @@ def test_object_losses_train_decoder_and_readout_without_touching_targets(source
     policy = tiny_object_policy(object_target_source=source, loss_weighting="fixed")
     loss, info = policy.forward(object_batch(policy))
     assert torch.isfinite(loss)
-    assert {"loss_obj", "obj_cosine", "loss_readout", "weight_obj"} <= set(info)
+    assert {"loss_obj", "obj_cosine", "readout_future_error_m", "weight_obj"} <= set(info)
     loss.backward()
     decoder = policy.model.object_alignment.decoder
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in decoder.parameters())
-    assert all(p.grad is not None for p in policy.model.object_alignment.readout.parameters())
+    readout = policy.model.object_alignment.readout
+    assert list(readout.parameters()) == [] and readout.gram.abs().sum() > 0  # fit by the pass, no gradient
     assert list(policy.model.object_alignment.embedding.parameters()) == []  # fixed map: buffers only
     assert all(p.grad is None for p in policy.model.target_encoder.parameters())
 
@@ -88,10 +89,7 @@ def test_mgda_weights_are_computed_in_forward_and_logged(mode):
     weights = [info["weight_fm"], info["weight_align"], info["weight_obj"]]
     assert all(np.isfinite(weights)) and all(w >= 0 for w in weights)
     assert sum(weights) == pytest.approx(3.0, rel=1e-5)
-    expected = (
-        sum(w * info[f"loss_{n}"] for w, n in zip(weights, ["fm", "align", "obj"], strict=True))
-        + info["loss_readout"]
-    )
+    expected = sum(w * info[f"loss_{n}"] for w, n in zip(weights, ["fm", "align", "obj"], strict=True))
     assert loss.item() == pytest.approx(expected, rel=1e-5)
     loss.backward()  # the graph survives the per-loss autograd.grad calls
     with torch.no_grad():
@@ -198,12 +196,12 @@ def test_rationales_off_leaves_no_rationale():
 
 
 def readouts(positions, classes, centers, present=None):
-    logits = torch.full((1, len(classes), 14), -10.0)
+    scores = torch.zeros((1, len(classes), 14))
     for k, c in enumerate(classes):
-        logits[0, k, c] = 10.0
-    presence = torch.tensor([[5.0 if p else -5.0 for p in (present or [True] * len(classes))]])
-    return {"position": torch.tensor([positions]), "class_logits": logits,
-            "box_center": torch.tensor([centers]), "presence_logit": presence}
+        scores[0, k, c] = 1.0
+    presence = torch.tensor([[1.0 if p else 0.0 for p in (present or [True] * len(classes))]])
+    return {"position": torch.tensor([positions]), "class_scores": scores,
+            "box_center": torch.tensor([centers]), "presence": presence}
 
 
 def test_decoded_rationale_says_which_object_moves_where():
@@ -265,30 +263,34 @@ def test_rationales_never_speak_of_slots_read_as_empty():
     assert not rationale["objects"][3]["moves"]
 
 
-def test_readout_learns_which_slots_hold_an_object():
+def test_readout_reads_back_what_it_was_fit_to_and_nothing_it_did_not_know():
     torch.manual_seed(0)
-    readout = ObjectReadout(16, num_cameras=1)
-    optimizer = torch.optim.Adam(readout.parameters(), lr=1e-2)
-    embeddings = torch.randn(64, 3, 16)
-    present = embeddings[..., 0] > 0  # (B, K): decodable from the embedding
-    unpadded = torch.ones_like(present)
+    readout = ObjectReadout(16, num_objects=3, num_cameras=1)
+    assert list(readout.parameters()) == [] and not readout(torch.randn(2, 3, 16))["position"].any()
+    embeddings = torch.randn(128, 3, 16)
+    unit = torch.nn.functional.normalize(embeddings, dim=-1)
+    position = 0.2 * unit[..., :3] + torch.tensor([0.0, 0.6, 0.1])  # linear in the embedding, offset
+    present = torch.tensor([True, True, False]).expand(128, 3)  # slot 2 is empty in this task
+    pose = torch.cat([position, torch.zeros(128, 3, 4)], dim=-1)
+    pose[~present] = 1e3  # what an absent slot holds must not matter
+    class_id = torch.tensor([1.0, 2.0, -1.0]).expand(128, 3)
 
-    def targets(valid, present, unpadded):
-        return ReadoutTargets(pose=torch.zeros(64, 3, 7), class_id=torch.zeros(64, 3),
-                              box_centers=torch.zeros(64, 3, 1, 2),
-                              box_visible=torch.zeros(64, 3, 1, dtype=torch.bool),
-                              valid=valid, present=present, unpadded=unpadded)
+    def targets(present_label, unpadded):
+        return ReadoutTargets(pose=pose, class_id=class_id, box_centers=unit[..., None, 3:5],
+                              box_visible=present[..., None], valid=present, present=present_label,
+                              unpadded=unpadded)
 
-    for _ in range(200):
-        loss = readout_loss(readout, embeddings, targets(present, present, unpadded))
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    accuracy = ((readout(embeddings)["presence_logit"] > 0) == present).float().mean().item()
-    assert accuracy > 0.95
-    padded = [readout_loss(readout, embeddings, targets(present, labels, torch.zeros_like(present)))
-              for labels in (present, ~present)]
-    assert padded[0].item() == padded[1].item()  # padded frames add no presence loss, whatever their labels
+    everything = torch.ones_like(present)
+    readout.observe([embeddings], targets(present, everything))
+    # padded frames add nothing to presence, whatever their labels
+    readout.observe([embeddings], targets(~present, torch.zeros_like(present)))
+    read = readout(embeddings)
+    assert (read["position"][present] - position[present]).norm(dim=-1).max() < 1e-2
+    assert (read["box_center"][present][:, 0] - unit[present][:, 3:5]).abs().max() < 1e-2
+    assert ((read["presence"] >= 0.5) == present).all()
+    assert (read["class_scores"][present].argmax(-1) == class_id[present].long()).all()
+    readout.reset()
+    assert not readout(embeddings)["position"].any()
 
 
 def test_rationales_are_decoded_only_when_read(monkeypatch):

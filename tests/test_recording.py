@@ -208,3 +208,23 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     assert 0.0 <= report["moving_object_accuracy"] <= 1.0 and 0.0 <= report["slot_presence_accuracy"] <= 1.0
     for key in ("position_error_now_m", "position_error_future_m", "position_error_future_slot_mean_m"):
         assert 0.0 <= report[key] < 10.0, key
+    # The world model's future object embeddings, and the targets they aim at, read by the same linear probe.
+    assert set(report["object_probe"]) == {"predicted", "target"}
+    for probe in report["object_probe"].values():
+        assert probe["features"] == config.num_objects * config.hidden_dim and probe["frames"] == 24
+        assert 0.0 <= probe["position_error_m"] < 10.0 and 0.0 < probe["slot_mean_error_m"] < 10.0
+
+    # The readout refit on the recording: a complete new checkpoint, the source and the policy unchanged.
+    from lerobot_awm.refit_readout import refit_readout
+
+    out = tmp_path / "refit"
+    assert refit_readout(str(checkpoint), str(root), out, frames=16, batch_size=8, seed=0) == 16
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in checkpoint.iterdir())
+    refit = AWMVLAPolicy.from_pretrained(out)
+    assert refit.model.object_alignment.readout.gram.any()
+    assert not policy.model.object_alignment.readout.gram.any()  # saved before any training step
+    for name, value in policy.state_dict().items():
+        if ".readout." not in name:
+            assert torch.equal(value, refit.state_dict()[name]), name
+    with pytest.raises(FileExistsError, match="--out"):
+        refit_readout(str(checkpoint), str(root), out, frames=16, batch_size=8, seed=0)

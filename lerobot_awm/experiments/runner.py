@@ -292,9 +292,14 @@ class ExperimentRunner:
         self.execute(command, report_path.with_suffix(".log"))
         report = json.loads(report_path.read_text())
         scores = {key: report.get(key) for key in WORLD_MODEL_METRICS}
-        # Whether the encoders know the scene: linear-probe position error over the slot-mean error.
+        # Whether the encoders know the scene, and whether Psi's predictions hold the future positions that
+        # the readout reads: linear-probe position error over the slot-mean error.
         for encoder, probe in (report.get("scene_probe") or {}).items():
             scores[f"{encoder}_probe_error_ratio"] = probe["position_error_m"] / probe["slot_mean_error_m"]
+        for embeddings, probe in (report.get("object_probe") or {}).items():
+            scores[f"{embeddings}_object_probe_error_ratio"] = (
+                probe["position_error_m"] / probe["slot_mean_error_m"]
+            )
         return {"world_model": scores}
 
     def _trained(self, row: Row) -> Row:

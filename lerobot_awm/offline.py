@@ -1,0 +1,32 @@
+"""What the offline tools (`diagnose`, `refit_readout`) read: a checkpoint on the CPU with its preprocessor,
+and frames sampled from a dataset with the past and future frames that the checkpoint's config asks for."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+from lerobot.policies.factory import make_pre_post_processors
+
+from .modeling_awm_vla import AWMVLAPolicy
+
+
+def load_checkpoint(policy_path: str):
+    """(policy on the CPU, its preprocessor) from a pretrained_model directory."""
+    policy = AWMVLAPolicy.from_pretrained(policy_path)
+    policy.config.device = "cpu"
+    preprocessor, _ = make_pre_post_processors(policy.config, pretrained_path=policy_path)
+    return policy, preprocessor
+
+
+def sample_frames(config, dataset_root: str, frames: int, batch_size: int, seed: int):
+    """A DataLoader over `frames` frames of the dataset drawn without replacement (seeded), in order."""
+    repo_id = f"local/{Path(dataset_root).name}"
+    meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
+    dataset = LeRobotDataset(
+        repo_id, root=dataset_root, delta_timestamps=resolve_delta_timestamps(config, meta)
+    )
+    chosen = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed))[:frames].tolist()
+    return torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, chosen), batch_size=batch_size)
