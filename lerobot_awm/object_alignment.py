@@ -129,47 +129,55 @@ class ObjectDecoder(nn.Module):
 
 @dataclass
 class ReadoutTargets:
-    """What the readout is fit to, per slot (..., K): the annotations of the slots it reads."""
+    """What the readout is fit to, per frame (now, H steps ahead) and slot: the annotations of the slots it
+    reads."""
 
-    pose: Tensor  # (..., K, 7)
-    class_id: Tensor  # (..., K)
-    box_centers: Tensor  # (..., K, C, 2)
-    box_visible: Tensor  # (..., K, C) bool
-    valid: Tensor  # (..., K) bool: present and unpadded (position, class and boxes are known)
-    present: Tensor  # (..., K) bool: the presence label
-    unpadded: Tensor  # (..., K) bool: presence is known on every slot of an unpadded frame
+    pose: Tensor  # (..., 2, K, 7)
+    class_id: Tensor  # (..., 2, K)
+    box_centers: Tensor  # (..., 2, K, C, 2)
+    box_visible: Tensor  # (..., 2, K, C) bool
+    valid: Tensor  # (..., 2, K) bool: present and unpadded (position, class and boxes are known)
+    present: Tensor  # (..., 2, K) bool: the presence label
+    unpadded: Tensor  # (..., 2, K) bool: presence is known on every slot of an unpadded frame
 
 
 class ObjectReadout(nn.Module):
-    """Reads an object embedding as interpretable quantities: world position, class, box centre per camera,
-    and whether the slot holds an object at all (Psi decodes every slot; a rationale must not speak of empty
-    ones).
+    """Reads Psi's embeddings of one object now and H steps ahead as interpretable quantities for both frames:
+    world position, class, box centre per camera, and whether the slot holds an object at all (Psi decodes
+    every slot; a rationale must not speak of empty ones).
 
-    A linear map from the unit embedding and a one-hot of the slot (which gives every slot its own offset),
-    solved in closed form (ridge regression) from running sums of the training batches' target embeddings
-    and Psi's predictions of them, next to their annotations. It takes no gradient: it changes nothing
-    upstream, not even through lerobot-train's clipping of the total gradient norm, and it cannot lag behind
-    the policy in a short run as a head trained by the policy's optimizer does. The sums decay by
-    READOUT_MEMORY per training step, so that the fit follows Psi as it learns; under torch.distributed they
-    are those of the global batch, identical on every process. Each output is fit on the slots where it is
-    known: position and class on valid objects, a camera's box centre where that camera sees the object,
-    presence on every slot of an unpadded frame.
+    A linear map from the pair of unit embeddings (now, future) and a one-hot of the slot (which gives every
+    slot its own offset), solved in closed form (ridge regression) from running sums of Psi's predictions in
+    the training batches, next to their annotations. Both frames are read from the same pair, so that the
+    motion between them is one linear read too, not the difference of two reads whose errors add up (one map
+    shared by both frames' embeddings read the same positions but said "moves" no better than the majority).
+    It takes no gradient: it changes nothing upstream, not even through lerobot-train's clipping of the
+    total gradient norm, and it cannot lag behind the policy in a short run as a head trained by the
+    policy's optimizer does. The sums decay by READOUT_MEMORY per training step, so that the fit follows Psi
+    as it learns; under torch.distributed they are those of the global batch, identical on every process.
+    Each output is fit on the slots where it is known: position and class on valid objects, a camera's box
+    centre where that camera sees the object, presence on every slot of an unpadded frame.
     """
 
     def __init__(self, dim: int, num_objects: int, num_cameras: int):
         super().__init__()
         self.num_objects, self.num_cameras = num_objects, num_cameras
-        groups = [0] * (3 + len(OBJECT_VOCABULARY))  # position and class: valid objects
-        groups += [1 + camera for camera in range(num_cameras) for _ in range(2)]  # box centres: seen there
-        groups += [1 + num_cameras]  # presence: every slot of an unpadded frame
-        features = dim + num_objects
+        self.per_frame = 3 + len(OBJECT_VOCABULARY) + 2 * num_cameras + 1  # outputs of one frame
+        groups = []
+        for frame in range(2):
+            first = frame * (num_cameras + 2)
+            groups += [first] * (3 + len(OBJECT_VOCABULARY))  # position and class: valid objects
+            groups += [first + 1 + camera for camera in range(num_cameras) for _ in range(2)]  # seen there
+            groups += [first + 1 + num_cameras]  # presence: every slot of an unpadded frame
+        features = 2 * dim + num_objects
         self.register_buffer("output_group", torch.tensor(groups), persistent=False)  # (O,)
-        self.register_buffer("gram", torch.zeros(num_cameras + 2, features, features))  # (G, F, F)
+        self.register_buffer("gram", torch.zeros(2 * (num_cameras + 2), features, features))  # (G, F, F)
         self.register_buffer("moments", torch.zeros(features, len(groups)))  # (F, O)
 
-    def _features(self, embeddings: Tensor) -> Tensor:  # (..., K, D) -> (..., K, D + K)
-        slots = torch.eye(self.num_objects, dtype=embeddings.dtype, device=embeddings.device)
-        return torch.cat([F.normalize(embeddings, dim=-1), slots.expand(*embeddings.shape[:-1], -1)], dim=-1)
+    def _features(self, embeddings: Tensor) -> Tensor:  # (..., 2, K, D) -> (..., K, 2D + K)
+        unit = F.normalize(embeddings, dim=-1)
+        slots = torch.eye(self.num_objects, dtype=unit.dtype, device=unit.device)
+        return torch.cat([unit[..., 0, :, :], unit[..., 1, :, :], slots.expand(*unit.shape[:-3], -1, -1)], -1)
 
     def weights(self) -> Tensor:
         """The ridge solution (F, O) of the current sums: zero before any training step."""
@@ -180,15 +188,19 @@ class ObjectReadout(nn.Module):
         columns = torch.arange(self.moments.shape[1], device=gram.device)
         return solved[self.output_group, :, columns].T.to(self.moments.dtype)  # each output from its group
 
-    def forward(self, embeddings: Tensor) -> dict[str, Tensor]:  # (..., K, D)
-        out = self._features(embeddings) @ self.weights()  # (..., K, O)
+    def forward(self, embeddings: Tensor) -> dict[str, Tensor]:
+        """Psi's current and future object embeddings (..., 2, K, D) -> readouts (..., 2, K, ...)."""
+        out = (self._features(embeddings) @ self.weights()).unflatten(
+            -1, (2, self.per_frame)
+        )  # (..., K, 2, o)
+        out = out.transpose(-3, -2)  # (..., 2, K, o)
         v = len(OBJECT_VOCABULARY)
         return {
-            "position": out[..., :3],  # (..., K, 3) metres
-            "class_scores": out[..., 3 : 3 + v],  # (..., K, V) about 1 for the class, 0 for the others
-            # (..., K, C, 2) image fractions
+            "position": out[..., :3],  # (..., 2, K, 3) metres
+            "class_scores": out[..., 3 : 3 + v],  # (..., 2, K, V) about 1 for the class, 0 for the others
+            # (..., 2, K, C, 2) image fractions
             "box_center": out[..., 3 + v : -1].unflatten(-1, (self.num_cameras, 2)),
-            "presence": out[..., -1],  # (..., K) about 1 where the slot holds an object, 0 where not
+            "presence": out[..., -1],  # (..., 2, K) about 1 where the slot holds an object, 0 where not
         }
 
     def reset(self) -> None:
@@ -197,25 +209,34 @@ class ObjectReadout(nn.Module):
         self.moments.zero_()
 
     @torch.no_grad()
-    def observe(self, embeddings: list[Tensor], targets: ReadoutTargets) -> None:
-        """One training step's sums: each of `embeddings` (..., K, D) next to the annotations `targets` (...,
-        K) of the same slots."""
+    def observe(self, embeddings: Tensor, targets: ReadoutTargets) -> None:
+        """One training step's sums: Psi's embeddings (..., 2, K, D) next to the annotations `targets` (...,
+        2, K) of the same slots."""
         v = len(OBJECT_VOCABULARY)
-        classes = F.one_hot(targets.class_id.long().clamp(0, v - 1), v)  # (..., K, V)
-        dtype = targets.pose.dtype
+        dtype = embeddings.dtype
+        classes = F.one_hot(targets.class_id.long().clamp(0, v - 1), v).to(dtype)  # (..., 2, K, V)
         outputs = torch.cat(
-            [targets.pose[..., :3], classes.to(dtype), targets.box_centers.flatten(-2),
-             targets.present.to(dtype)[..., None]], dim=-1,
-        ).flatten(0, -2)  # (N, O)
+            [
+                targets.pose[..., :3],
+                classes,
+                targets.box_centers.flatten(-2),
+                targets.present.to(dtype)[..., None],
+            ],
+            dim=-1,
+        )  # (..., 2, K, o)
         known = torch.cat(
-            [targets.valid[..., None], targets.box_visible & targets.valid[..., None],
-             targets.unpadded[..., None]], dim=-1,
-        ).flatten(0, -2).to(dtype)  # (N, G): which outputs each slot knows
-        gram, moments = torch.zeros_like(self.gram), torch.zeros_like(self.moments)
-        for embedding in embeddings:
-            features = self._features(embedding.detach()).flatten(0, -2)  # (N, F)
-            gram += torch.einsum("ng,nf,nh->gfh", known, features, features)
-            moments += features.T @ (outputs * known[:, self.output_group])
+            [
+                targets.valid[..., None],
+                targets.box_visible & targets.valid[..., None],
+                targets.unpadded[..., None],
+            ],
+            dim=-1,
+        ).to(dtype)  # (..., 2, K, C + 2): which outputs each slot knows
+        outputs = outputs.transpose(-3, -2).flatten(-2).flatten(0, -2)  # (N, O), N slots, both frames each
+        known = known.transpose(-3, -2).flatten(-2).flatten(0, -2)  # (N, G)
+        features = self._features(embeddings.detach()).flatten(0, -2)  # (N, F)
+        gram = torch.einsum("ng,nf,nh->gfh", known, features, features)
+        moments = features.T @ (outputs * known[:, self.output_group])
         all_reduce_sum_(gram, moments)
         self.gram.mul_(READOUT_MEMORY).add_(gram)
         self.moments.mul_(READOUT_MEMORY).add_(moments)

@@ -219,7 +219,7 @@ class ObjectAlignmentObjective(nn.Module):
             # Scored before this batch enters the readout's sums: an error on slots it has not been fit to.
             future_known = targets.valid[:, 1]  # (B, K)
             if bool(future_known.any()):
-                read = self.readout(predicted[:, 1].detach())["position"]  # (B, K, 3)
+                read = self.readout(predicted.detach())["position"][:, 1]  # (B, K, 3)
                 errors = (read - objects.pose[:, 1, :, :3]).norm(dim=-1)[future_known]
                 info["readout_future_error_m"] = errors.mean().item()
             self.observe_readout(objects, targets, predicted, future_valid)
@@ -234,10 +234,10 @@ class ObjectAlignmentObjective(nn.Module):
     def observe_readout(
         self, objects: ObjectAnnotations, targets: ObjectTargets, predicted: Tensor, future_valid: Tensor
     ) -> None:
-        """Add one batch to the readout's sums: the target embeddings and Psi's predictions (B, 2, K, D) of
-        them, so that it is calibrated on what it reads at inference, next to the annotations."""
+        """Add one batch to the readout's sums: Psi's predictions (B, 2, K, D), what it reads at inference,
+        next to the annotations of the slots that L_obj scores (`targets.valid`)."""
         supervision = self._readout_targets(objects, targets.valid, future_valid)
-        self.readout.observe([targets.embeddings, predicted], supervision)
+        self.readout.observe(predicted, supervision)
 
     def _readout_targets(
         self, objects: ObjectAnnotations, valid: Tensor, future_valid: Tensor

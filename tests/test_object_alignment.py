@@ -266,27 +266,30 @@ def test_rationales_never_speak_of_slots_read_as_empty():
 def test_readout_reads_back_what_it_was_fit_to_and_nothing_it_did_not_know():
     torch.manual_seed(0)
     readout = ObjectReadout(16, num_objects=3, num_cameras=1)
-    assert list(readout.parameters()) == [] and not readout(torch.randn(2, 3, 16))["position"].any()
-    embeddings = torch.randn(128, 3, 16)
+    assert list(readout.parameters()) == [] and not readout(torch.randn(2, 2, 3, 16))["position"].any()
+    embeddings = torch.randn(128, 2, 3, 16)  # (B, now / future, K, D)
     unit = torch.nn.functional.normalize(embeddings, dim=-1)
-    position = 0.2 * unit[..., :3] + torch.tensor([0.0, 0.6, 0.1])  # linear in the embedding, offset
-    present = torch.tensor([True, True, False]).expand(128, 3)  # slot 2 is empty in this task
-    pose = torch.cat([position, torch.zeros(128, 3, 4)], dim=-1)
+    now = 0.2 * unit[:, 0, :, :3] + torch.tensor([0.0, 0.6, 0.1])  # linear in the embeddings, offset
+    position = torch.stack([now, now + 0.05 * unit[:, 1, :, 3:6]], dim=1)  # (B, 2, K, 3): a motion
+    present = torch.tensor([True, True, False]).expand(128, 2, 3)  # slot 2 is empty in this task
+    pose = torch.cat([position, torch.zeros(128, 2, 3, 4)], dim=-1)
     pose[~present] = 1e3  # what an absent slot holds must not matter
-    class_id = torch.tensor([1.0, 2.0, -1.0]).expand(128, 3)
+    class_id = torch.tensor([1.0, 2.0, -1.0]).expand(128, 2, 3)
 
     def targets(present_label, unpadded):
-        return ReadoutTargets(pose=pose, class_id=class_id, box_centers=unit[..., None, 3:5],
+        return ReadoutTargets(pose=pose, class_id=class_id, box_centers=unit[..., None, 6:8],
                               box_visible=present[..., None], valid=present, present=present_label,
                               unpadded=unpadded)
 
-    everything = torch.ones_like(present)
-    readout.observe([embeddings], targets(present, everything))
+    readout.observe(embeddings, targets(present, torch.ones_like(present)))
     # padded frames add nothing to presence, whatever their labels
-    readout.observe([embeddings], targets(~present, torch.zeros_like(present)))
+    readout.observe(embeddings, targets(~present, torch.zeros_like(present)))
     read = readout(embeddings)
     assert (read["position"][present] - position[present]).norm(dim=-1).max() < 1e-2
-    assert (read["box_center"][present][:, 0] - unit[present][:, 3:5]).abs().max() < 1e-2
+    motion = read["position"][:, 1] - read["position"][:, 0]
+    real_motion = position[:, 1] - position[:, 0]
+    assert (motion - real_motion)[present[:, 0]].norm(dim=-1).max() < 1e-2
+    assert (read["box_center"][present][:, 0] - unit[present][:, 6:8]).abs().max() < 1e-2
     assert ((read["presence"] >= 0.5) == present).all()
     assert (read["class_scores"][present].argmax(-1) == class_id[present].long()).all()
     readout.reset()
