@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import DATASET_REPO_ID, HUB_REPO_ID
 
 HERE = str(Path(__file__).resolve())
 CAPTURE_ENV = "AWM_TEST_HUB_CAPTURE"
-REPO_ID = "awm-tests/tiny-awm-vla"
 PROCESSOR_FILES = {"policy_preprocessor.json", "policy_postprocessor.json"}
 
 
@@ -56,78 +56,53 @@ def cache_as_downloaded(folder: Path, cache: Path, repo_id: str) -> Path:
     return repo / "snapshots" / revision
 
 
-@pytest.fixture(scope="module")
-def pushed(tmp_path_factory):
-    """A 3-step training run that pushes to REPO_ID; returns (what was uploaded, local checkpoint)."""
-    from test_cli import TINY_POLICY_FLAGS, make_pusht_like_dataset, run_cli
-
-    tmp = tmp_path_factory.mktemp("hub")
-    dataset_root = make_pusht_like_dataset(tmp / "data")
-    capture = tmp / "uploaded"
-    os.environ[CAPTURE_ENV] = str(capture)
-    try:
-        run_cli([
-            sys.executable, HERE, "--lerobot-train", "--policy.type=awm_vla", "--policy.device=cpu",
-            "--policy.push_to_hub=true", f"--policy.repo_id={REPO_ID}",
-            "--dataset.repo_id=local/tiny_pusht", f"--dataset.root={dataset_root}",
-            f"--output_dir={tmp / 'train'}", "--steps=3", "--batch_size=4", "--num_workers=0",
-            "--save_freq=3", "--log_freq=1", "--wandb.enable=false", *TINY_POLICY_FLAGS,
-        ], cwd=tmp)  # fmt: skip
-    finally:
-        del os.environ[CAPTURE_ENV]
-    return capture / REPO_ID, tmp / "train" / "checkpoints" / "last" / "pretrained_model"
-
-
-def test_push_uploads_weights_config_processors_train_config_and_a_card(pushed):
-    uploaded, _ = pushed
+def test_push_uploads_weights_config_processors_train_config_and_a_card(first_run):
+    uploaded = first_run.uploaded
     files = {p.name for p in uploaded.iterdir()}
     assert {"config.json", "model.safetensors", "train_config.json", "README.md"} | PROCESSOR_FILES <= files
     assert json.loads((uploaded / "config.json").read_text())["type"] == "awm_vla"
     card = (uploaded / "README.md").read_text()
     assert "pip install lerobot_policy_awm_vla" in card  # how to install the plugin
-    assert "local/tiny_pusht" in card and "awm_vla" in card  # what it was trained on, and as what
+    assert DATASET_REPO_ID in card and "awm_vla" in card  # what it was trained on, and as what
     train_config = json.loads((uploaded / "train_config.json").read_text())
-    assert train_config["steps"] == 3 and train_config["dataset"]["repo_id"] == "local/tiny_pusht"
+    assert train_config["steps"] == 3 and train_config["dataset"]["repo_id"] == DATASET_REPO_ID
 
 
-def test_a_pulled_checkpoint_acts_like_the_local_one(pushed, tmp_path, monkeypatch):
+def test_a_pulled_checkpoint_acts_like_the_local_one(first_run, tmp_path, monkeypatch):
     from huggingface_hub import constants
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_awm import AWMVLAPolicy
 
-    uploaded, local = pushed
     cache = tmp_path / "hub-cache"
-    cache_as_downloaded(uploaded, cache, REPO_ID)
+    cache_as_downloaded(first_run.uploaded, cache, HUB_REPO_ID)
     monkeypatch.setattr(constants, "HF_HUB_CACHE", str(cache))
     monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
+    frame = LeRobotDataset(DATASET_REPO_ID, root=first_run.dataset)[5]  # one observation, as recorded
+    batch = {k: v[None] if isinstance(v, torch.Tensor) else [v] for k, v in frame.items()}
     actions = []
-    for source in (local, REPO_ID):
+    for source in (first_run.checkpoint, HUB_REPO_ID):
         policy = AWMVLAPolicy.from_pretrained(source)
         preprocessor, _ = make_pre_post_processors(policy.config, pretrained_path=str(source))
-        generator = torch.Generator().manual_seed(1)  # one observation of the pusht-like dataset's shape
-        batch = {
-            "observation.image": torch.rand(1, 3, 96, 96, generator=generator),
-            "observation.state": torch.rand(1, 2, generator=generator) * 512,
-            "task": ["push the T onto the target"],
-        }
         torch.manual_seed(0)
-        actions.append(policy.predict_action_chunk(preprocessor(batch)))
+        actions.append(policy.predict_action_chunk(preprocessor(dict(batch))))
     assert torch.equal(actions[0], actions[1])
 
 
-def test_lerobot_eval_runs_a_checkpoint_by_repo_id(pushed, tmp_path):
+def test_lerobot_eval_runs_a_checkpoint_by_repo_id(first_run, tmp_path):
+    """In the suite's own env: the policy was trained on its video recording (test_video_dataset.py)."""
     from test_cli import run_cli
 
-    uploaded, _ = pushed
     cache = tmp_path / "hub-cache"
-    cache_as_downloaded(uploaded, cache, REPO_ID)
+    cache_as_downloaded(first_run.uploaded, cache, HUB_REPO_ID)
     os.environ["HF_HUB_CACHE"] = str(cache)
     try:
         run_cli([
-            Path(sys.executable).parent / "lerobot-eval", f"--policy.path={REPO_ID}", "--policy.device=cpu",
-            "--env.type=pusht", "--env.observation_height=96", "--env.observation_width=96",
-            "--env.episode_length=8", "--eval.n_episodes=1", "--eval.batch_size=1",
+            Path(sys.executable).parent / "lerobot-eval", f"--policy.path={HUB_REPO_ID}",
+            "--policy.device=cpu",
+            "--env.type=awm_metaworld", "--env.task=button-press-topdown", "--env.render_size=48",
+            "--env.episode_length=16", "--eval.n_episodes=1", "--eval.batch_size=1",
             "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}",
         ], cwd=tmp_path)  # fmt: skip
     finally:
@@ -135,18 +110,17 @@ def test_lerobot_eval_runs_a_checkpoint_by_repo_id(pushed, tmp_path):
     assert json.loads((tmp_path / "eval" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
 
 
-def test_a_file_missing_from_the_cached_repo_is_named(pushed, tmp_path, monkeypatch):
+def test_a_file_missing_from_the_cached_repo_is_named(first_run, tmp_path, monkeypatch):
     from huggingface_hub import constants
 
     from lerobot_awm import AWMVLAPolicy
 
-    uploaded, _ = pushed
-    snapshot = cache_as_downloaded(uploaded, tmp_path / "hub-cache", REPO_ID)
+    snapshot = cache_as_downloaded(first_run.uploaded, tmp_path / "hub-cache", HUB_REPO_ID)
     (snapshot / "model.safetensors").unlink()
     monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hub-cache"))
     monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
-    with pytest.raises(FileNotFoundError, match=rf"{REPO_ID}.*model\.safetensors"):
-        AWMVLAPolicy.from_pretrained(REPO_ID)
+    with pytest.raises(FileNotFoundError, match=rf"{HUB_REPO_ID}.*model\.safetensors"):
+        AWMVLAPolicy.from_pretrained(HUB_REPO_ID)
 
 
 if __name__ == "__main__":

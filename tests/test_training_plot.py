@@ -1,11 +1,9 @@
 """The training-log plot reads LeRobot's log lines, numbers only, and draws every group it finds."""
 
 import glob
-import sys
 from pathlib import Path
 
 import pytest
-from test_cli import TINY_POLICY_FLAGS, make_pusht_like_dataset, run_cli
 
 from lerobot_awm.training_plot import main, parse_training_log, read_wandb_run
 
@@ -47,17 +45,10 @@ def test_a_log_without_training_lines_is_a_clear_error(tmp_path):
         main([str(tmp_path / "missing.log")])
 
 
-def test_offline_wandb_training_logs_every_sub_loss_and_weight_as_a_number(tmp_path):
-    dataset_root = make_pusht_like_dataset(tmp_path / "data")
-    run_cli([
-        Path(sys.executable).parent / "lerobot-train", "--policy.type=awm_vla", "--policy.device=cpu",
-        "--policy.push_to_hub=false", "--dataset.repo_id=local/tiny_pusht", f"--dataset.root={dataset_root}",
-        f"--output_dir={tmp_path / 'train'}", "--steps=2", "--batch_size=4", "--num_workers=0",
-        "--save_freq=2", "--log_freq=1", "--wandb.enable=true", "--wandb.mode=offline", *TINY_POLICY_FLAGS,
-    ], cwd=tmp_path)  # fmt: skip
-    (run_file,) = glob.glob(str(tmp_path / "train" / "wandb" / "offline-run-*" / "run-*.wandb"))
+def test_offline_wandb_training_logs_every_sub_loss_and_weight_as_a_number(first_run, tmp_path):
+    (run_file,) = glob.glob(str(first_run.train_dir / "wandb" / "offline-run-*" / "run-*.wandb"))
     series = read_wandb_run(Path(run_file))
-    for name in ("loss", "loss_fm", "loss_align", "weight_fm", "weight_align", "align_cosine"):
-        assert [step for step, _ in series[name]] == [1, 2], name
+    for name in ("loss", "loss_fm", "loss_align", "loss_obj", "weight_fm", "weight_align", "align_cosine"):
+        assert [step for step, _ in series[name]] == [1, 2, 3], name
     main([run_file, "--out", str(tmp_path / "wandb.png")])
     assert (tmp_path / "wandb.png").is_file()
