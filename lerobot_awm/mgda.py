@@ -61,6 +61,7 @@ NORMALIZATIONS = ("none", "l2", "loss", "loss+")
 
 _CHUNK = 1 << 22  # elements per gradient per float64 Gram chunk
 _KKT_TOL = 1e-15  # candidates within this KKT residual of the best count as ties (max diag = 1)
+_IDENTICAL_TOL = 1e-12  # |g_i - g_j|^2 below which two gradients count as identical (max diag = 1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -75,9 +76,13 @@ def _kkt_residual(G: list[list[float]], lam: Sequence[float]) -> float:
 
 
 def _edge(gii: float, gjj: float, gij: float) -> tuple[float, float]:
-    """Weights (on i, on j) of the min-norm point of the segment [g_i, g_j]."""
+    """Weights (on i, on j) of the min-norm point of the segment [g_i, g_j], for a Gram matrix scaled to a
+    largest diagonal of 1."""
     den = gii + gjj - 2.0 * gij  # |g_i - g_j|^2
-    if not den > 1e-300:  # g_i == g_j (or den <= 0 from rounding): every point is optimal
+    # g_i == g_j: every point is optimal. The rounding of the dot products leaves den ~1e-16 (not 0) for
+    # identical gradients, which would otherwise pick an arbitrary end of the segment; below the threshold
+    # (gradients equal to ~1e-6 of their norm) the norms of all points agree to ~1e-12.
+    if not den > _IDENTICAL_TOL:
         return 0.5, 0.5
     t = min(1.0, max(0.0, (gjj - gij) / den))  # weight on i
     s = min(1.0, max(0.0, (gii - gij) / den))  # weight on j (= 1 - t in exact arithmetic)
