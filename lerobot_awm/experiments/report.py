@@ -192,12 +192,14 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
         "frame's; the ceiling of that gap (1 − cosine of the two frames' targets: what a perfect predictor "
         "would score); minus another sample's; object cosine minus shuffled; future position error / "
         "slot-mean error (< 1 beats the baseline); 'moves or not' accuracy minus the majority; direction "
-        "cosine; object positions now read linearly from the EMA target's tokens, error / slot-mean error "
-        "(does the target know the scene?).",
+        "cosine (these three as the object readout reads them); future positions read linearly from Psi's "
+        "predictions, error / slot-mean error (what a readout could read); object positions now read "
+        "linearly from the EMA target's tokens, error / slot-mean error (does the target know the scene?).",
         "",
         "| row | seeds | future − current | ceiling | future − shuffled | objects − shuffled "
-        "| position / slot mean | moves − majority | direction | target probe / slot mean |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| position / slot mean | moves − majority | direction | Psi probe / slot mean "
+        "| target probe / slot mean |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row, scores in by_row.items():
         lines.append(
@@ -209,6 +211,7 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
             f"| {mean(scores, ratio('position_error_future_m', 'position_error_future_slot_mean_m'))} "
             f"| {mean(scores, gap('moving_object_accuracy', 'moving_object_majority_baseline'))} "
             f"| {mean(scores, lambda s: s.get('direction_cosine'))} "
+            f"| {mean(scores, lambda s: s.get('predicted_object_probe_error_ratio'))} "
             f"| {mean(scores, lambda s: s.get('target_probe_error_ratio'))} |"
         )
     return lines
