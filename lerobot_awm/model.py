@@ -249,7 +249,7 @@ class AWMVLAModel(nn.Module):
             ]
             probe.object_present = objects.present & unpadded  # (B, 2, K)
             probe.object_pose = objects.pose
-            probe.readout_now, probe.readout_future = self.object_alignment.decode(activations)
+            probe.readout_now, probe.readout_future = self.object_alignment.read(probe.object_predicted)
         return probe
 
     @torch.no_grad()

@@ -181,12 +181,15 @@ class ObjectReadout(nn.Module):
 
     def weights(self) -> Tensor:
         """The ridge solution (F, O) of the current sums: zero before any training step."""
-        gram = self.gram.double()  # (G, F, F)
+        gram, moments = self.gram.double(), self.moments.double()  # (G, F, F), (F, O)
         eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
         strength = READOUT_RIDGE * gram.diagonal(dim1=1, dim2=2).mean(-1).clamp(min=1e-12)  # (G,)
-        solved = torch.linalg.solve(gram + strength[:, None, None] * eye, self.moments.double())  # (G, F, O)
-        columns = torch.arange(self.moments.shape[1], device=gram.device)
-        return solved[self.output_group, :, columns].T.to(self.moments.dtype)  # each output from its group
+        factors = torch.linalg.cholesky(gram + strength[:, None, None] * eye)  # positive definite
+        weights = torch.empty_like(moments)
+        for group, factor in enumerate(factors):  # each output from its own group's sums
+            columns = self.output_group == group
+            weights[:, columns] = torch.cholesky_solve(moments[:, columns], factor)
+        return weights.to(self.moments.dtype)
 
     def forward(self, embeddings: Tensor) -> dict[str, Tensor]:
         """Psi's current and future object embeddings (..., 2, K, D) -> readouts (..., 2, K, ...)."""

@@ -170,7 +170,12 @@ class ObjectAlignmentObjective(nn.Module):
     @torch.no_grad()
     def decode(self, future_activations: Tensor) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         """Psi, then the readout: (B, M, D) -> readouts of the current and of the future frame's K objects."""
-        readouts = self.readout(self.predict(future_activations))  # (B, 2, K, ...): both frames at once
+        return self.read(self.predict(future_activations))
+
+    @torch.no_grad()
+    def read(self, predicted: Tensor) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        """The readout of Psi's embeddings (B, 2, K, D): readouts of the current and the future frame."""
+        readouts = self.readout(predicted)  # (B, 2, K, ...): both frames at once
         return (
             {name: value[:, 0].cpu() for name, value in readouts.items()},
             {name: value[:, 1].cpu() for name, value in readouts.items()},
