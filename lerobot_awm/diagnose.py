@@ -24,7 +24,11 @@ activations (last Euler step) are compared with the real frame `future_offset` s
     dataset, against each slot's mean position (`metrics.position_probe`);
   - object_probe: the same linear read of the future positions from Psi's predicted future object embeddings
     and from the target embeddings of the future frame: what a readout could get out of the world model, to
-    tell a world model that does not know where objects go from a readout head that cannot read it.
+    tell a world model that does not know where objects go from a readout head that cannot read it;
+  - token_probe: the readout scores (positions now and ahead, moves or not, direction) of a linear read of the
+    future-token activations themselves, fit on other episodes. It needs no alignment head, so a policy-only
+    checkpoint (whose future tokens only the action loss trains) gets it too: the floor that alignment must
+    beat. For such a checkpoint it is the whole report.
 """
 
 from __future__ import annotations
@@ -39,7 +43,8 @@ import torch.nn.functional as F  # noqa: N812
 
 from .alignment import target_spread
 from .files import write_json_atomically
-from .metrics import matched_and_shuffled, mean_or_none, position_probe, readout_report
+from .metrics import matched_and_shuffled, mean_or_none, position_probe, readout_report, token_probe
+from .objects import OBJECTS_POSE, OBJECTS_PRESENT
 from .offline import load_checkpoint, sample_frames
 
 
@@ -47,24 +52,34 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
     torch.manual_seed(seed)
     policy, preprocessor = load_checkpoint(policy_path)
     cfg = policy.config
-    if not cfg.uses_future_frames:
-        raise ValueError(f"{policy_path}: a policy-only checkpoint has no world model to diagnose.")
-    loader = sample_frames(cfg, dataset_root, frames, batch_size, seed)
+    if cfg.num_future_tokens == 0:
+        raise ValueError(f"{policy_path}: num_future_tokens = 0; there are no future tokens to diagnose.")
+    world_model = cfg.uses_future_frames  # False: policy-only, whose future tokens only the token probe reads
+    loader = sample_frames(cfg, dataset_root, frames, batch_size, seed, objects_offset=cfg.future_offset)
 
     align, align_shuffled, align_current, spreads, obj, obj_shuffled = [], [], [], [], [], []
     target_now_future = []
     real_now, real_future, predicted_now, predicted_future, present, presence_correct = [], [], [], [], [], []
     scene = {"online": [], "target": []}
     future_objects = {"predicted": [], "target": []}  # (B, K * D) per batch
-    episodes = []
+    episodes, tokens, annotated = [], [], []  # annotated: (B, 2, K, 3) positions and (B, 2, K) presence
     for raw in loader:
-        with torch.inference_mode():
+        with torch.inference_mode():  # both predict from the current frame only
             batch = preprocessor(raw)
-            probe = policy.probe_world_model(batch)  # predicts from the current frame only
+            if world_model:
+                probe = policy.probe_world_model(batch)
+                activations = probe.future_activations
+            else:
+                policy.predict_action_chunk(batch)
+                activations = policy.last_future_activations
+        tokens.append(activations.flatten(1).numpy())
+        annotated.append(annotated_positions(batch))
+        episodes.append(raw["episode_index"].numpy())
+        if not world_model:
+            continue
         scene["online"].append(probe.scene_tokens.flatten(1).numpy())
         if probe.target_scene_tokens is not None:
             scene["target"].append(probe.target_scene_tokens.flatten(1).numpy())
-        episodes.append(raw["episode_index"].numpy())
         if probe.global_predicted is not None:
             valid = probe.future_valid[:, None].expand(probe.global_target.shape[:2])  # (B, M)
             matched, shuffled = matched_and_shuffled(probe.global_predicted, probe.global_target, valid)
@@ -103,6 +118,12 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
         "frames": len(loader.dataset),
         "seed": seed,
         "horizon": cfg.future_offset,
+        "world_model": world_model,
+        "token_probe": token_probe_report(tokens, annotated, episodes, cfg.rationale_move_threshold),
+    }
+    if not world_model:
+        return report
+    report |= {
         "align_cosine": mean_or_none(align),
         "align_cosine_shuffled": mean_or_none(align_shuffled),
         "align_cosine_current_frame": mean_or_none(align_current),
@@ -141,6 +162,31 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
             for name, embeddings in future_objects.items()
         }
     return report
+
+
+def annotated_positions(batch: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    """Object positions (B, 2, K, 3) of the current and the future frame, and presence (B, 2, K) (False in a
+    future frame past the episode's end); None when the dataset has no object annotations."""
+    if OBJECTS_POSE not in batch:
+        return None
+    present = batch[OBJECTS_PRESENT] > 0.5  # (B, 2, K)
+    present[:, 1] &= ~batch[f"{OBJECTS_POSE}_is_pad"][:, 1, None]
+    return batch[OBJECTS_POSE][..., :3].numpy(), present.numpy()
+
+
+def token_probe_report(tokens: list, annotated: list, episodes: list, threshold: float) -> dict | None:
+    """`metrics.token_probe` of the future-token activations (None without object annotations)."""
+    if not annotated or annotated[0] is None:
+        return None
+    positions = np.concatenate([a[0] for a in annotated])  # (N, 2, K, 3)
+    return token_probe(
+        np.concatenate(tokens),
+        positions[:, 0],
+        positions[:, 1],
+        np.concatenate([a[1] for a in annotated]),
+        np.concatenate(episodes),
+        threshold,
+    )
 
 
 def main() -> None:

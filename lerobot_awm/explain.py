@@ -12,7 +12,8 @@ the objects really reached. Automatic metrics, in place of the paper's human rat
   - destination error: distance between the predicted and the real position H steps ahead;
   - faithfulness (Meta-World, whose action[:3] moves the gripper): the future tokens are perturbed with
     Gaussian noise; the cosine between the change of the rationale's gripper displacement and the change
-    of the chunk's summed gripper motion says whether the actions move the way the rationale says.
+    of the chunk's summed gripper motion says whether the actions move the way the rationale says;
+  - empty slots named: chunks whose sentence names an object in a slot that the scene leaves empty.
 It writes `metrics.json`, the rationales per episode, and `rationale_<episode>.png`: rollout frames with the
 predicted motion of each moving object drawn as an arrow and the sentence under it.
 """
@@ -88,6 +89,8 @@ def explain(
     horizon = policy.config.future_offset
     threshold = policy.config.rationale_move_threshold
     cameras = [camera_name(k) for k in policy.config.box_camera_keys()]
+    trained_cameras = [camera_name(k) for k in policy.config.image_features]  # render what the policy saw
+    image_size = next(iter(policy.config.image_features.values())).shape[-1]
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)  # the flow-matching noise: reruns give the same rollouts
     out.mkdir(parents=True, exist_ok=True)
@@ -101,10 +104,15 @@ def explain(
         "said": [],
     }
     faithfulness, successes = [], []
+    chunks, named_empty = 0, 0  # chunks, and those whose sentence names a slot the scene leaves empty
     for episode in range(episodes):
         task = tasks[episode % len(tasks)]
-        image_size = next(iter(policy.config.image_features.values())).shape[-1]  # render what the policy saw
-        kwargs = {"seed_split": "eval", "instruction_split": "heldout", "render_size": image_size}
+        kwargs = {
+            "seed_split": "eval",
+            "instruction_split": "heldout",
+            "render_size": image_size,
+            "cameras": trained_cameras,
+        }
         if episode_length:
             kwargs["episode_length"] = episode_length
         env = suite.make_env(task, **kwargs)
@@ -153,6 +161,8 @@ def explain(
             ):
                 scored[name].append(np.asarray(values))
             record["real_displacement"] = (future - now).round(4).tolist()
+            named_empty += any(present[k] < 0.5 for k in record["rationale"]["named_slots"])
+            chunks += 1
         write_json_atomically(
             out / f"rationales_{episode:03d}.json", {"task": task, "success": success, "chunks": records}
         )
@@ -188,6 +198,8 @@ def explain(
         **motion,
         "faithfulness_cosine": float(np.mean(faithfulness)) if faithfulness else None,
         "faithfulness_draws": len(faithfulness),
+        "chunks": chunks,
+        "chunks_naming_an_empty_slot": named_empty,
         "horizon": horizon,
     }
     write_json_atomically(out / "metrics.json", metrics)

@@ -95,20 +95,21 @@ def readout_report(real_now, real_future, predicted_now, predicted_future, prese
 PROBE_RIDGE = (0.1, 1.0, 1e1, 1e2, 1e3, 1e4, 1e5)  # strengths tried; the best held-out error is kept
 
 
-def position_probe(features: np.ndarray, positions: np.ndarray, present: np.ndarray, episodes: np.ndarray,
-                   folds: int = 5) -> dict:
-    """How well object positions can be read linearly from features, on episodes the probe was not fit on.
+def out_of_fold_positions(features: np.ndarray, positions: np.ndarray, present: np.ndarray,
+                          episodes: np.ndarray, folds: int = 5) -> tuple[np.ndarray, np.ndarray, float]:
+    """Positions read linearly from features for every frame by a probe fit on the other episodes.
 
-    features (N, F); positions (N, K, 3) metres; present (N, K) bool; episodes (N,) episode of each frame.
-    Ridge regression on standardised features, folds of whole episodes (frames of one episode are nearly
-    alike, so frame folds would leak), against predicting each slot's mean position of the training folds.
-    The ridge strength is picked on the same folds, so the probe's error is slightly optimistic.
+    features (N, F); positions (N, K, 3) metres; present (N, K) bool, the slots that count (fit and scored);
+    episodes (N,) episode of each frame. Ridge regression on standardised features, folds of whole episodes
+    (frames of one episode are nearly alike, so frame folds would leak). The ridge strength is picked on the
+    same folds, so the read is slightly optimistic. Returns (predicted (N, K, 3), each slot's mean position of
+    the training folds (N, K, 3), ridge strength).
     """
     groups = np.unique(episodes)
     fold_of = np.searchsorted(groups, episodes) % folds  # (N,)
     target = positions.reshape(len(positions), -1)  # (N, 3K)
-    errors = {alpha: np.zeros(present.shape) for alpha in PROBE_RIDGE}  # (N, K) per frame and slot
-    baseline = np.zeros(present.shape)
+    predicted = {alpha: np.zeros(positions.shape) for alpha in PROBE_RIDGE}
+    slot_mean = np.zeros(positions.shape)
     for fold in range(min(folds, len(groups))):
         train, test = fold_of != fold, fold_of == fold
         mean, std = features[train].mean(0), features[train].std(0) + 1e-6
@@ -117,21 +118,52 @@ def position_probe(features: np.ndarray, positions: np.ndarray, present: np.ndar
         gram = x_train @ x_train.T  # (n, n): the dual form is cheap when features outnumber frames
         for alpha in PROBE_RIDGE:
             dual = np.linalg.solve(gram + alpha * np.eye(len(gram)), target[train] - y_mean)
-            predicted = (x_test @ x_train.T @ dual + y_mean).reshape(-1, *positions.shape[1:])  # (n, K, 3)
-            errors[alpha][test] = np.linalg.norm(predicted - positions[test], axis=-1)
+            predicted[alpha][test] = (x_test @ x_train.T @ dual + y_mean).reshape(-1, *positions.shape[1:])
         counts = np.maximum(present[train].sum(0), 1)[:, None]  # (K, 1)
-        slot_mean = (positions[train] * present[train][..., None]).sum(0) / counts  # (K, 3)
-        baseline[test] = np.linalg.norm(slot_mean[None] - positions[test], axis=-1)
-    best = min(PROBE_RIDGE, key=lambda alpha: errors[alpha][present].mean())
+        slot_mean[test] = (positions[train] * present[train][..., None]).sum(0) / counts  # (K, 3)
+
+    def error(guess):
+        return np.linalg.norm(guess - positions, axis=-1)[present].mean()
+
+    best = min(PROBE_RIDGE, key=lambda alpha: error(predicted[alpha]))
+    return predicted[best], slot_mean, best
+
+
+def position_probe(features: np.ndarray, positions: np.ndarray, present: np.ndarray, episodes: np.ndarray,
+                   folds: int = 5) -> dict:
+    """How well object positions can be read linearly from features, on episodes the probe was not fit on,
+    against each slot's mean position (`out_of_fold_positions`; arrays as there)."""
+    predicted, slot_mean, ridge = out_of_fold_positions(features, positions, present, episodes, folds)
+    errors = np.linalg.norm(predicted - positions, axis=-1)  # (N, K)
+    baseline = np.linalg.norm(slot_mean - positions, axis=-1)
 
     def per_slot(error):
         return [round(float(error[:, k][present[:, k]].mean()), 4) if present[:, k].any() else None
                 for k in range(present.shape[1])]
 
     return {
-        "position_error_m": float(errors[best][present].mean()),
+        "position_error_m": float(errors[present].mean()),
         "slot_mean_error_m": float(baseline[present].mean()),
-        "per_slot_error_m": per_slot(errors[best]), "per_slot_slot_mean_error_m": per_slot(baseline),
-        "ridge": best, "frames": int(len(features)), "episodes": int(len(groups)),
+        "per_slot_error_m": per_slot(errors), "per_slot_slot_mean_error_m": per_slot(baseline),
+        "ridge": ridge, "frames": int(len(features)), "episodes": int(len(np.unique(episodes))),
         "features": int(features.shape[1]),
     }
+
+
+def token_probe(features: np.ndarray, real_now: np.ndarray, real_future: np.ndarray, present: np.ndarray,
+                episodes: np.ndarray, threshold: float) -> dict:
+    """`readout_report` for positions now and H steps ahead read linearly from features (the future-token
+    activations) by `out_of_fold_positions`: what any model's future tokens hold of the objects' motion,
+    whether or not training aligned them, so that a policy-only model gets the same scores as a floor.
+
+    features (N, F); real_now, real_future (N, K, 3); present (N, 2, K) bool (now, future); episodes (N,).
+    """
+    both = present[:, 0] & present[:, 1]  # (N, K): fit on objects seen in both frames
+    positions = np.concatenate([real_now, real_future], axis=1)  # (N, 2K, 3)
+    scored = np.concatenate([both, both], axis=1)  # (N, 2K)
+    predicted, _, ridge = out_of_fold_positions(features, positions, scored, episodes)
+    num_slots = real_now.shape[1]
+    report = readout_report(
+        real_now, real_future, predicted[:, :num_slots], predicted[:, num_slots:], present, threshold
+    )
+    return {**report, "ridge": ridge, "frames": int(len(features)), "features": int(features.shape[1])}

@@ -11,6 +11,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 from lerobot.policies.factory import make_pre_post_processors
 
 from .modeling_awm_vla import AWMVLAPolicy
+from .objects import is_object_key
 
 
 def load_checkpoint(policy_path: str):
@@ -21,12 +22,20 @@ def load_checkpoint(policy_path: str):
     return policy, preprocessor
 
 
-def sample_frames(config, dataset_root: str, frames: int, batch_size: int, seed: int):
-    """A DataLoader over `frames` frames of the dataset drawn without replacement (seeded), in order."""
+def sample_frames(
+    config, dataset_root: str, frames: int, batch_size: int, seed: int, objects_offset: int | None = None
+):
+    """A DataLoader over `frames` frames of the dataset drawn without replacement (seeded), in order.
+
+    `objects_offset`: also read the object annotations (`observation.objects.*`) of the frame that many steps
+    ahead, (B, 2, ...), whatever the config asks for (a policy-only config asks for no future frame).
+    """
     repo_id = f"local/{Path(dataset_root).name}"
     meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
-    dataset = LeRobotDataset(
-        repo_id, root=dataset_root, delta_timestamps=resolve_delta_timestamps(config, meta)
-    )
+    delta_timestamps = resolve_delta_timestamps(config, meta) or {}
+    if objects_offset is not None:
+        for key in filter(is_object_key, meta.features):
+            delta_timestamps[key] = [0.0, objects_offset / meta.fps]
+    dataset = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=delta_timestamps)
     chosen = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed))[:frames].tolist()
     return torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, chosen), batch_size=batch_size)

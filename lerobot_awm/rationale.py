@@ -15,8 +15,11 @@ ONTO_DISTANCE = 0.05  # m: a predicted destination this close to another object 
 AXIS_WORDS = (("right", "left"), ("forward", "back"), ("up", "down"))  # +/- world x, y, z
 
 
-def _relation(index: int, now: np.ndarray, future: np.ndarray, names: list[str], held: np.ndarray) -> str:
-    """Where object `index` goes relative to the others: onto / towards one of them, else a direction.
+def _relation(
+    index: int, now: np.ndarray, future: np.ndarray, names: list[str], held: np.ndarray
+) -> tuple[str, int | None]:
+    """Where object `index` goes relative to the others: onto / towards one of them, else a direction; and the
+    slot of the other object named (None for a direction).
 
     Only slots read as holding an object (`held`, (K,) bool) and as another class than the mover are "others"
     ("the button moves onto the button" says nothing).
@@ -25,15 +28,17 @@ def _relation(index: int, now: np.ndarray, future: np.ndarray, names: list[str],
     if others:
         distances = np.linalg.norm(future[others] - future[index], axis=-1)  # (K-1,)
         if distances.min() < ONTO_DISTANCE:
-            return f"onto the {names[others[int(distances.argmin())]]}"
+            other = others[int(distances.argmin())]
+            return f"onto the {names[other]}", other
         approach = np.linalg.norm(now[others] - now[index], axis=-1) - np.linalg.norm(
             now[others] - future[index], axis=-1
         )
         if approach.max() > 0.5 * np.linalg.norm(future[index] - now[index]):
-            return f"towards the {names[others[int(approach.argmax())]]}"
+            other = others[int(approach.argmax())]
+            return f"towards the {names[other]}", other
     displacement = future[index] - now[index]
     axis = int(np.abs(displacement).argmax())
-    return AXIS_WORDS[axis][0 if displacement[axis] > 0 else 1]
+    return AXIS_WORDS[axis][0 if displacement[axis] > 0 else 1], None
 
 
 def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras: list[str],
@@ -42,8 +47,8 @@ def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras
 
     now / future: ObjectReadout outputs with position (B, K, 3), class_scores (B, K, V), box_center
     (B, K, C, 2), presence (B, K). Slots read as empty (presence below one half now) are listed but never said
-    to move. The linear readout's scores aim at 1 and 0, so they are clipped to [0, 1] to be read as
-    confidences.
+    to move nor named; `named_slots` lists the slots the sentence names. The linear readout's scores aim at 1
+    and 0, so they are clipped to [0, 1] to be read as confidences.
     """
     confidence, classes = (t.numpy() for t in future["class_scores"].float().clamp(0, 1).max(-1))  # (B, K)
     presence = now["presence"].float().clamp(0, 1).numpy()  # (B, K)
@@ -68,9 +73,13 @@ def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras
             for k, name in enumerate(names)
         ]
         movers = [int(k) for k in np.argsort(-moved[b]) if objects[k]["moves"]]
-        sentence = (f"the {names[movers[0]]} moves {_relation(movers[0], p_now[b], p_future[b], names, held)}"
-                    if movers else "nothing moves")
-        rationales.append({"sentence": sentence, "moving": [names[k] for k in movers], "objects": objects})
+        sentence, named = "nothing moves", []  # named: the slots the sentence speaks of
+        if movers:
+            relation, other = _relation(movers[0], p_now[b], p_future[b], names, held)
+            sentence, named = f"the {names[movers[0]]} moves {relation}", [movers[0]]
+            named += [] if other is None else [other]
+        moving = [names[k] for k in movers]
+        rationales.append({"sentence": sentence, "moving": moving, "named_slots": named, "objects": objects})
     return rationales
 
 

@@ -164,6 +164,29 @@ def test_position_probe_reads_positions_that_the_features_hold_and_not_others():
     assert good["episodes"] == 20 and good["per_slot_error_m"][1] is not None
 
 
+def test_token_probe_reads_motion_from_features_that_hold_it_and_not_from_features_that_see_the_present():
+    import numpy as np
+
+    from lerobot_awm.metrics import token_probe
+
+    rng = np.random.default_rng(1)
+    episodes = np.repeat(np.arange(20), 10)
+    now = rng.uniform(-0.3, 0.3, size=(200, 2, 3))
+    future = now.copy()
+    step = rng.uniform(0.05, 0.15, size=(200, 3)) * rng.choice([-1, 1], size=(200, 3))
+    future[:, 0] += step  # slot 0 moves; slot 1 stays
+    present = np.ones((200, 2, 2), dtype=bool)
+    mixing = rng.normal(size=(12, 60))
+    both_frames = np.concatenate([now, future], axis=1).reshape(200, 12) @ mixing  # the future, linearly
+    present_only = np.concatenate([now, now], axis=1).reshape(200, 12) @ mixing  # the present twice
+    sees = token_probe(both_frames + 0.001 * rng.normal(size=(200, 60)), now, future, present, episodes, 0.02)
+    static = token_probe(present_only, now, future, present, episodes, 0.02)
+    assert sees["direction_cosine"] > 0.9 and sees["moving_object_accuracy"] > 0.9
+    assert sees["position_error_future_m"] < 0.2 * sees["position_error_future_slot_mean_m"]
+    assert abs(static["direction_cosine"]) < 0.3 and static["position_error_future_m"] > 0.03
+    assert sees["features"] == 60 and sees["frames"] == 200
+
+
 def test_pooling_gives_one_target_per_future_token_in_contiguous_groups():
     tokens = torch.arange(12.0).view(1, 12, 1)  # (B, Q, D)
     torch.testing.assert_close(pool_targets(tokens, 4).flatten(), torch.tensor([1.0, 4.0, 7.0, 10.0]))

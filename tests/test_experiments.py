@@ -71,7 +71,12 @@ class FakeCLIs:
             (root / "meta" / "info.json").write_text("{}")
         elif command[0].endswith("lerobot-train"):
             aligned = "policy.global_alignment" not in flags and flags["policy.type"] == "awm_vla"
-            config = {"type": flags["policy.type"], "global_alignment": aligned, "object_alignment": False}
+            config = {
+                "type": flags["policy.type"],
+                "global_alignment": aligned,
+                "object_alignment": False,
+                "num_future_tokens": 0 if flags["policy.type"] == "act" else 32,
+            }
             logged = " weight_fm:0.900 weight_align:1.100 grad_cos_fm_align:0.100" if aligned else ""
             log_file.parent.mkdir(parents=True, exist_ok=True)  # as run_command does
             log_file.write_text(
@@ -83,14 +88,21 @@ class FakeCLIs:
                 checkpoint.mkdir(parents=True)
                 (checkpoint / "config.json").write_text(json.dumps(config))
         elif command[1:3] == ["-m", "lerobot_awm.diagnose"]:
-            report = {
-                "align_cosine": 0.9,
-                "align_cosine_current_frame": 0.7,
-                "align_cosine_shuffled": 0.5,
-                "align_target_current_vs_future": 0.95,
-                "scene_probe": {"target": {"position_error_m": 0.03, "slot_mean_error_m": 0.06}},
-                "object_probe": {"predicted": {"position_error_m": 0.02, "slot_mean_error_m": 0.08}},
+            aligned = json.loads((Path(flags["policy-path"]) / "config.json").read_text())["global_alignment"]
+            tokens = {
+                "position_error_future_m": 0.04 if aligned else 0.08,
+                "position_error_future_slot_mean_m": 0.1,
             }
+            report = {"world_model": aligned, "token_probe": tokens}
+            if aligned:  # a policy-only checkpoint gets the token probe only
+                report |= {
+                    "align_cosine": 0.9,
+                    "align_cosine_current_frame": 0.7,
+                    "align_cosine_shuffled": 0.5,
+                    "align_target_current_vs_future": 0.95,
+                    "scene_probe": {"target": {"position_error_m": 0.03, "slot_mean_error_m": 0.06}},
+                    "object_probe": {"predicted": {"position_error_m": 0.02, "slot_mean_error_m": 0.08}},
+                }
             Path(flags["out"]).write_text(json.dumps({**report, "frames": int(flags["frames"])}))
         elif command[0].endswith("lerobot-eval"):
             # Deterministic outcomes that depend on the checkpoint: the row (flags) and the budget.
@@ -264,7 +276,7 @@ def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):
     assert all("did_other_task" not in c for c in ordinary.results["cells"].values())
 
 
-def test_world_model_scores_sit_next_to_success_for_awm_rows_with_alignment(tmp_path):
+def test_world_model_scores_sit_next_to_success_for_awm_rows_and_policy_only_gets_the_token_probe(tmp_path):
     rows = [
         *SPEC["rows"],
         {"name": "policy_only", "policy": "awm_vla", "flags": ["--policy.global_alignment=false"]},
@@ -274,8 +286,10 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_with_alignment(tmp_
     runner(tmp_path, fake, rows=rows, seeds=[0], budgets=[2, 4], diagnose_episodes=3).run()
     cells = json.loads((tmp_path / "results" / "tiny.json").read_text())["cells"]
     scored = {(c["row"], c["budget"]) for c in cells.values() if "world_model" in c}
-    assert scored == {("awm", 2), ("awm", 4)}
-    world = next(c["world_model"] for c in cells.values() if "world_model" in c)
+    assert scored == {("awm", 2), ("awm", 4), ("policy_only", 2), ("policy_only", 4)}
+    world = next(c["world_model"] for c in cells.values() if c["row"] == "awm")
+    floor = next(c["world_model"] for c in cells.values() if c["row"] == "policy_only")
+    assert floor["align_cosine"] is None and floor["token_probe"]["position_error_future_m"] == 0.08
     assert world["align_cosine"] == 0.9 and world["direction_cosine"] is None
     assert world["target_probe_error_ratio"] == pytest.approx(0.5)
     assert world["predicted_object_probe_error_ratio"] == pytest.approx(0.25)
@@ -285,11 +299,12 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_with_alignment(tmp_
     assert heldout[heldout.index("--seed") + 1] == "100000"
     assert heldout[heldout.index("--episodes-per-task") + 1] == "3"
     diagnoses = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.diagnose"]]
-    assert len(diagnoses) == 2 and all(any(a.startswith("--dataset-root=") for a in c) for c in diagnoses)
+    assert len(diagnoses) == 4 and all(any(a.startswith("--dataset-root=") for a in c) for c in diagnoses)
     table = markdown(json.loads((tmp_path / "results" / "tiny.json").read_text()))
     assert "World model" in table and "| awm | 1 | +0.200 | +0.050 | +0.400 |" in table
     world_row = next(line for line in table.splitlines() if line.startswith("| awm | 1 | +0.200"))
     assert world_row.endswith("| +0.500 |")  # the target probe
+    assert "| awm | 1 | +0.400 |" in table and "| policy_only | 1 | +0.800 |" in table  # token probe
 
 
 def test_cells_keep_the_loss_weights_training_logged(tmp_path):

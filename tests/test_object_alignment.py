@@ -211,8 +211,14 @@ def test_decoded_rationale_says_which_object_moves_where():
                       [[[0.4, 0.4]], [[0.7, 0.6]], [[0.7, 0.6]]])
     (rationale,) = decode_rationales(now, future, ["image"], move_threshold=0.02)
     assert rationale["sentence"] == "the puck moves onto the goal"
-    assert rationale["moving"] == ["puck", "gripper"]
+    assert rationale["moving"] == ["puck", "gripper"] and rationale["named_slots"] == [1, 2]
     assert not rationale["objects"][2]["moves"]
+    # A goal read as empty is neither an "other" to move onto nor named: the puck's direction is said instead.
+    (no_goal,) = decode_rationales(
+        readouts(now["position"][0].tolist(), [0, 1, 2], now["box_center"][0].tolist(), [True, True, False]),
+        future, ["image"], move_threshold=0.02,
+    )
+    assert no_goal["sentence"] == "the puck moves forward" and no_goal["named_slots"] == [1]
     frame = np.zeros((64, 64, 3), dtype=np.uint8)
     drawn = draw_rationale(frame, rationale, "image")
     assert drawn.shape[1] == 256 and drawn.shape[0] > 256 and drawn[:256].any()  # upscaled, caption below
@@ -224,6 +230,7 @@ def test_decoded_rationale_says_which_object_moves_where():
     assert confused["sentence"] == "the puck moves onto the goal"  # not "onto the puck": same class
     still = decode_rationales(now, now, ["image"], move_threshold=0.02)[0]
     assert still["sentence"] == "nothing moves" and not draw_rationale(frame, still, "image")[:256].any()
+    assert still["named_slots"] == []
 
 
 def test_rationale_picture_shows_prediction_real_future_whole_sentence_and_legend():

@@ -1,5 +1,6 @@
 """Expert recording: a loadable LeRobotDataset with the env's keys and train phrasings only; atomic."""
 
+import dataclasses
 import json
 import os
 
@@ -213,6 +214,29 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     for probe in report["object_probe"].values():
         assert probe["features"] == config.num_objects * config.hidden_dim and probe["frames"] == 24
         assert 0.0 <= probe["position_error_m"] < 10.0 and 0.0 < probe["slot_mean_error_m"] < 10.0
+
+    # The future tokens read by a linear probe: the same scores for this policy and for a policy-only one.
+    assert report["world_model"] and report["token_probe"]["features"] == 8 * 32
+    policy_only = AWMVLAPolicy(dataclasses.replace(config, global_alignment=False, object_alignment=False))
+    policy_only.save_pretrained(tmp_path / "policy_only")
+    preprocessor.save_pretrained(tmp_path / "policy_only")
+    postprocessor.save_pretrained(tmp_path / "policy_only")
+    floor = diagnose(str(tmp_path / "policy_only"), str(root), frames=24, batch_size=8, seed=0)
+    assert floor["world_model"] is False and "align_cosine" not in floor and "object_probe" not in floor
+    probe = floor["token_probe"]
+    assert probe["frames"] == 24 and probe["features"] == 8 * 32 and probe["objects_scored"] > 0
+    assert 0.0 <= probe["moving_object_accuracy"] <= 1.0
+    assert 0.0 <= probe["position_error_future_m"] < 10.0 and probe["position_error_future_slot_mean_m"] > 0.0
+
+    # Closed-loop rationales: every chunk scored, the empty-slot count among them, pictures written.
+    from lerobot_awm.explain import explain
+
+    suite = f"metaworld:{TASKS_RECORDED[0]}"
+    metrics = explain(str(checkpoint), suite, 1, tmp_path / "explain", 6, perturbation=0.5, draws=1, seed=0)
+    assert metrics["chunks"] == 3 and 0 <= metrics["chunks_naming_an_empty_slot"] <= 3  # 6 steps, 2 per chunk
+    assert metrics["faithfulness_draws"] <= 3 and metrics["objects_scored"] > 0
+    written = sorted(p.name for p in (tmp_path / "explain").iterdir())
+    assert written == ["metrics.json", "rationale_000.gif", "rationale_000.png", "rationales_000.json"]
 
     # The readout refit on the recording: a complete new checkpoint, the source and the policy unchanged.
     from lerobot_awm.refit_readout import refit_readout

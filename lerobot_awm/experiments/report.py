@@ -214,6 +214,29 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
             f"| {mean(scores, lambda s: s.get('predicted_object_probe_error_ratio'))} "
             f"| {mean(scores, lambda s: s.get('target_probe_error_ratio'))} |"
         )
+    probed = {
+        row: [s["token_probe"] for s in scores if s.get("token_probe")] for row, scores in by_row.items()
+    }
+    future_ratio = ratio("position_error_future_m", "position_error_future_slot_mean_m")
+    if any(probed.values()):
+        lines += [
+            "",
+            "The future tokens themselves read linearly (diagnose's `token_probe`: ridge regression from the "
+            "future-token activations to the objects' positions now and H steps ahead, fit on other held-out "
+            "episodes), scored as the readout is above: the same instrument for every row, policy-only "
+            "included, whose future tokens only the action loss trains (the floor alignment must beat).",
+            "",
+            "| row | seeds | position / slot mean | moves − majority | direction |",
+            "|---|---|---|---|---|",
+        ]
+        for row, scores in probed.items():
+            if scores:
+                lines.append(
+                    f"| {row} | {len(scores)} "
+                    f"| {mean(scores, future_ratio)} "
+                    f"| {mean(scores, gap('moving_object_accuracy', 'moving_object_majority_baseline'))} "
+                    f"| {mean(scores, lambda s: s.get('direction_cosine'))} |"
+                )
     return lines
 
 

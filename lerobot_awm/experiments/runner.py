@@ -50,6 +50,13 @@ WORLD_MODEL_METRICS = (
     "moving_object_majority_baseline",
     "direction_cosine",
 )
+TOKEN_PROBE_METRICS = (
+    "position_error_future_m",
+    "position_error_future_slot_mean_m",
+    "moving_object_accuracy",
+    "moving_object_majority_baseline",
+    "direction_cosine",
+)
 OUTCOMES_FILE = "outcomes.jsonl"  # per-episode outcomes the suites' envs append (lerobot_awm.envs.outcomes)
 
 
@@ -271,12 +278,12 @@ class ExperimentRunner:
         return self.results
 
     def world_model(self, row: Row, dataset: Dataset, checkpoint: Path, report_path: Path) -> dict:
-        """{"world_model": diagnose's scores} for an awm_vla checkpoint trained with alignment when the
-        experiment asks for them; {} otherwise (other policies, policy-only, re-evaluated checkpoints)."""
+        """{"world_model": diagnose's scores} for an awm_vla checkpoint with future tokens when the experiment
+        asks for them (policy-only ones get the token probe only: the floor); {} otherwise (other policies,
+        re-evaluated checkpoints)."""
         if not self.experiment.diagnose_episodes or row.policy != "awm_vla" or row.trained_as:
             return {}
-        config = json.loads((checkpoint / "config.json").read_text())
-        if not (config.get("global_alignment") or config.get("object_alignment")):
+        if not json.loads((checkpoint / "config.json").read_text()).get("num_future_tokens"):
             return {}
         heldout = self.dataset_root(dataset, heldout=True)
         self.log(f"== diagnose {row.name} {dataset.suite_spec} {checkpoint.parent.name}")
@@ -300,6 +307,9 @@ class ExperimentRunner:
             scores[f"{embeddings}_object_probe_error_ratio"] = (
                 probe["position_error_m"] / probe["slot_mean_error_m"]
             )
+        # The same readout scores from a linear read of the future tokens: defined for policy-only too.
+        if tokens := report.get("token_probe"):
+            scores["token_probe"] = {key: tokens.get(key) for key in TOKEN_PROBE_METRICS}
         return {"world_model": scores}
 
     def _trained(self, row: Row) -> Row:
