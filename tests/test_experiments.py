@@ -159,6 +159,10 @@ def runner(tmp_path: Path, execute, **changes) -> ExperimentRunner:
             "datasets[0].episodes_per_task",
         ),
         ({"eval_episodes": 0}, "eval_episodes"),
+        (
+            {"datasets": [{"suite_spec": "metaworld:reach", "episodes_per_task": 1, "cameras": ["front"]}]},
+            "datasets[0].cameras",
+        ),
         ({"rows": [{"name": "a", "policy": "act", "trained_as": "b"}]}, "rows[0].trained_as"),
         (
             {"rows": [{"name": "a", "policy": "act"}, {"name": "b", "policy": "act", "trained_as": "a",
@@ -258,6 +262,24 @@ def test_a_run_limited_to_one_dataset_runs_only_its_cells(tmp_path):
     assert len(cells) == 3 * 2
     with pytest.raises(ValueError, match=r"\['metaworld:nope'\] are not suite specs"):
         runner(tmp_path, FakeCLIs(), datasets=datasets).run(None, ["metaworld:nope"])
+
+
+def test_a_dataset_with_cameras_records_and_evaluates_them_and_keeps_its_own_cells(tmp_path):
+    both = {"suite_spec": "metaworld:reach", "episodes_per_task": 2, "render_size": 32}
+    both["cameras"] = "front,top"
+    fake = FakeCLIs()
+    runner(tmp_path, fake, datasets=[*SPEC["datasets"], both], seeds=[0], budgets=[2]).run(["awm"])
+    recordings = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.envs.recording"]]
+    cameras = [c[c.index("--cameras") + 1] if "--cameras" in c else None for c in recordings]
+    assert cameras == [None, "front,top"]
+    evals = [c for c in fake.calls if c[0].endswith("lerobot-eval")]
+    assert ["--env.cameras=front,top" in c for c in evals] == [False, True]
+    results = json.loads((tmp_path / "results" / "tiny.json").read_text())
+    assert {c["dataset"] for c in results["cells"].values()} == {
+        "metaworld:reach,push|2|32px",
+        "metaworld:reach|2|32px|front,top",
+    }
+    assert "## metaworld:reach, 2 episodes per task, 32 px, cameras front,top, 2 steps" in markdown(results)
 
 
 def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):

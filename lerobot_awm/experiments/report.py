@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .spec import Dataset
 from .stats import METHOD, paired_difference, summarize
 
 
@@ -87,12 +88,11 @@ def markdown(results: dict) -> str:
         lines += ["", f"s/step: training wall-clock per step; datasets read through {described}."]
     table = summary(results)
     for dataset in experiment["datasets"]:
-        key = f"{dataset['suite_spec']}|{dataset['episodes_per_task']}|{dataset['render_size']}px"
+        key = Dataset(**dataset).key
         for budget in experiment["budgets"]:
             lines += [
                 "",
-                f"## {dataset['suite_spec']}, {dataset['episodes_per_task']} episodes per task, "
-                f"{dataset['render_size']} px, {budget} steps",
+                f"## {Dataset(**dataset).title}, {budget} steps",
                 "",
                 f"| row | success | seed std | 95% interval | per seed | Δ vs {reference} [95%] | s/step |",
                 "|---|---|---|---|---|---|---|",
@@ -270,7 +270,7 @@ def chart(results: dict, path: Path) -> Path:
     datasets = experiment["datasets"]
     figure, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 3.6), squeeze=False)
     for axis, dataset in zip(axes[0], datasets, strict=True):
-        key = f"{dataset['suite_spec']}|{dataset['episodes_per_task']}|{dataset['render_size']}px"
+        key = Dataset(**dataset).key
         for index, row in enumerate(experiment["rows"]):
             colour = f"C{index}"
             cells = [c for c in results["cells"].values() if (c["row"], c["dataset"]) == (row["name"], key)]

@@ -366,6 +366,7 @@ class ExperimentRunner:
                     f"local/{root.name}",
                     "--render-size",
                     str(dataset.render_size),
+                    *(["--cameras", dataset.cameras] if dataset.cameras else []),
                     *(["--seed", str(DIAGNOSE_FIRST_SEED)] if heldout else []),
                 ],
                 root.with_suffix(".log"),
@@ -465,6 +466,7 @@ class ExperimentRunner:
             f"--seed={FIRST_SCENE_SEED}",
             f"--output_dir={eval_dir}",
             f"--env.outcomes_file={eval_dir / OUTCOMES_FILE}",
+            *([f"--env.cameras={dataset.cameras}"] if dataset.cameras else []),
             *row.eval_flags,
         ]
         return command + ([f"--env.task={tasks}"] if tasks else [])

@@ -49,10 +49,19 @@ class Dataset:
     suite_spec: str  # e.g. "metaworld:button-press-topdown" or "metaworld:easy3"
     episodes_per_task: int
     render_size: int = 96
+    cameras: str | None = None  # comma-separated cameras recorded and evaluated; None: the suite's first
 
     @property
     def key(self) -> str:
-        return f"{self.suite_spec}|{self.episodes_per_task}|{self.render_size}px"
+        cameras = f"|{self.cameras}" if self.cameras else ""
+        return f"{self.suite_spec}|{self.episodes_per_task}|{self.render_size}px{cameras}"
+
+    @property
+    def title(self) -> str:
+        """How tables name it."""
+        cameras = f", cameras {self.cameras}" if self.cameras else ""
+        size = f"{self.render_size} px{cameras}"
+        return f"{self.suite_spec}, {self.episodes_per_task} episodes per task, {size}"
 
 
 ENCODER_PLACEHOLDER = "{pretrained_encoder}"  # in a row's flags: the pretrained encoder's checkpoint
@@ -216,6 +225,12 @@ def load_experiment(path: str | Path) -> Experiment:
             f"datasets[{i}].episodes_per_task",
             "a positive integer",
             dataset.episodes_per_task,
+        )
+        _require(
+            dataset.cameras is None or (isinstance(dataset.cameras, str) and bool(dataset.cameras)),
+            f"datasets[{i}].cameras",
+            'comma-separated camera names of the suite, e.g. "front,top"',
+            dataset.cameras,
         )
         datasets.append(dataset)
 
