@@ -429,6 +429,8 @@ def test_results_of_another_definition_are_refused(tmp_path):
     runner(tmp_path, FakeCLIs()).run()
     with pytest.raises(ValueError, match=r"differs in \['budgets'\]"):
         runner(tmp_path, FakeCLIs(), budgets=[2, 4, 8])
+    with pytest.raises(ValueError, match=r"differs in \['datasets'\]"):
+        runner(tmp_path, FakeCLIs(), datasets=[{**SPEC["datasets"][0], "cameras": "front,top"}])
     changed_row = [{"name": "awm", "policy": "awm_vla", "flags": ["--policy.ema_decay=1.0"]}, SPEC["rows"][1]]
     with pytest.raises(ValueError, match=r"differs in \['rows\[awm\]'\]"):
         runner(tmp_path, FakeCLIs(), rows=changed_row)
@@ -443,6 +445,7 @@ def test_results_written_before_a_field_existed_still_resume(tmp_path):
     results = json.loads(results_file.read_text())
     for name in ("diagnose_episodes", "pretrain_encoder", "extra"):  # a default value, default factories
         del results["experiment"][name]
+    assert "cameras" not in results["experiment"]["datasets"][0]  # as written before datasets named cameras
     results_file.write_text(json.dumps(results))
     rerun = FakeCLIs()
     runner(tmp_path, rerun).run()

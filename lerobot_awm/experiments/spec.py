@@ -51,6 +51,15 @@ class Dataset:
     render_size: int = 96
     cameras: str | None = None  # comma-separated cameras recorded and evaluated; None: the suite's first
 
+    def to_json(self) -> dict:
+        """The dataset as written in results files; `cameras` only when set, so that results recorded before
+        the field existed still match their definition."""
+        out = {"suite_spec": self.suite_spec, "episodes_per_task": self.episodes_per_task}
+        out["render_size"] = self.render_size
+        if self.cameras:
+            out["cameras"] = self.cameras
+        return out
+
     @property
     def key(self) -> str:
         cameras = f"|{self.cameras}" if self.cameras else ""
@@ -110,6 +119,7 @@ class Experiment:
     def to_json(self) -> dict:
         out = json.loads(json.dumps(asdict(self)))  # tuples as lists, as the results file holds them
         out["rows"] = [row.to_json() for row in self.rows]
+        out["datasets"] = [dataset.to_json() for dataset in self.datasets]
         return out
 
     @property
