@@ -327,6 +327,7 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_and_policy_only_get
     world_row = next(line for line in table.splitlines() if line.startswith("| awm | 1 | +0.200"))
     assert world_row.endswith("| +0.500 |")  # the target probe
     assert "| awm | 1 | +0.400 |" in table and "| policy_only | 1 | +0.800 |" in table  # token probe
+    assert table.count("| policy_only | 1 |") == 2  # a token-probe row per budget, no world-model row
 
 
 def test_cells_keep_the_loss_weights_training_logged(tmp_path):

@@ -202,6 +202,8 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row, scores in by_row.items():
+        if all(s.get("align_cosine") is None and s.get("obj_cosine") is None for s in scores):
+            continue  # policy-only: the token probe's table below has its only scores
         lines.append(
             f"| {row} | {len(scores)} "
             f"| {mean(scores, gap('align_cosine', 'align_cosine_current_frame'))} "
