@@ -19,13 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 from lerobot.configs.policies import PreTrainedConfig
-from lerobot.envs.utils import preprocess_observation
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
 from lerobot_awm.configuration_awm_vla import camera_name
 from lerobot_awm.envs.suites import parse_suite_spec
+from lerobot_awm.explain import policy_batch
 from lerobot_awm.files import write_json_atomically
-from lerobot_awm.inputs import TASK
 
 
 def rounded(position: np.ndarray) -> list[float]:
@@ -51,10 +50,9 @@ def rollouts(policy_path: str, task: str, episodes: int, seed_split: str, seed: 
         goal = env.privileged_state[-3:].copy()  # (3,) Meta-World's goal, the last entries of its state
         start, distances, success, done = obs["agent_pos"][:3].copy(), [], False, False
         while not done:
-            batch = preprocess_observation({k: v for k, v in obs.items() if k in ("pixels", "agent_pos")})
-            batch[TASK] = [env.task_description]
+            batch = policy_batch(obs, env.task_description, preprocessor)
             with torch.inference_mode():
-                action = postprocessor(policy.select_action(preprocessor(batch)))[0].numpy()
+                action = postprocessor(policy.select_action(batch))[0].numpy()
             obs, _, terminated, truncated, info = env.step(action)
             success |= bool(info.get("is_success", False))
             done = terminated or truncated

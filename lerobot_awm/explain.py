@@ -38,7 +38,8 @@ from .modeling_awm_vla import AWMVLAPolicy
 from .rationale import box_centers, draw_rationale
 
 
-def _policy_batch(obs: dict, instruction: str, preprocessor) -> dict:
+def policy_batch(obs: dict, instruction: str, preprocessor) -> dict:
+    """A suite env observation and its instruction as the preprocessed batch a policy reads."""
     batch = preprocess_observation({k: v for k, v in obs.items() if k in ("pixels", "agent_pos")})
     batch[TASK] = [instruction]
     return preprocessor(batch)
@@ -121,7 +122,7 @@ def explain(
         records, frames, poses, boxes, success, step = [], [], [], [], False, 0
         done = False
         while not done:
-            batch = _policy_batch(obs, env.task_description, preprocessor)
+            batch = policy_batch(obs, env.task_description, preprocessor)
             new_chunk = policy.needs_new_chunk
             with torch.inference_mode():
                 action = policy.select_action(batch)

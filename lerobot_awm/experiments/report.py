@@ -87,12 +87,12 @@ def markdown(results: dict) -> str:
         described = ", ".join(f"{DATA_PATHS[path]} ({count} cells)" for path, count in sorted(paths.items()))
         lines += ["", f"s/step: training wall-clock per step; datasets read through {described}."]
     table = summary(results)
-    for dataset in experiment["datasets"]:
-        key = Dataset(**dataset).key
+    for dataset in (Dataset(**fields) for fields in experiment["datasets"]):
+        key = dataset.key
         for budget in experiment["budgets"]:
             lines += [
                 "",
-                f"## {Dataset(**dataset).title}, {budget} steps",
+                f"## {dataset.title}, {budget} steps",
                 "",
                 f"| row | success | seed std | 95% interval | per seed | Δ vs {reference} [95%] | s/step |",
                 "|---|---|---|---|---|---|---|",
@@ -181,6 +181,16 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
     def ratio(a: str, b: str):
         return lambda s: None if s.get(a) is None or not s.get(b) else s[a] / s[b]
 
+    def readout_cells(scores: list[dict]) -> str:  # position / slot mean | moves - majority | direction
+        return " | ".join(
+            mean(scores, value)
+            for value in (
+                ratio("position_error_future_m", "position_error_future_slot_mean_m"),
+                gap("moving_object_accuracy", "moving_object_majority_baseline"),
+                lambda s: s.get("direction_cosine"),
+            )
+        )
+
     def complement(a: str):
         return lambda s: None if s.get(a) is None else 1.0 - s[a]
 
@@ -210,16 +220,13 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
             f"| {mean(scores, complement('align_target_current_vs_future'))} "
             f"| {mean(scores, gap('align_cosine', 'align_cosine_shuffled'))} "
             f"| {mean(scores, gap('obj_cosine', 'obj_cosine_shuffled'))} "
-            f"| {mean(scores, ratio('position_error_future_m', 'position_error_future_slot_mean_m'))} "
-            f"| {mean(scores, gap('moving_object_accuracy', 'moving_object_majority_baseline'))} "
-            f"| {mean(scores, lambda s: s.get('direction_cosine'))} "
+            f"| {readout_cells(scores)} "
             f"| {mean(scores, lambda s: s.get('predicted_object_probe_error_ratio'))} "
             f"| {mean(scores, lambda s: s.get('target_probe_error_ratio'))} |"
         )
     probed = {
         row: [s["token_probe"] for s in scores if s.get("token_probe")] for row, scores in by_row.items()
     }
-    future_ratio = ratio("position_error_future_m", "position_error_future_slot_mean_m")
     if any(probed.values()):
         lines += [
             "",
@@ -233,12 +240,7 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
         ]
         for row, scores in probed.items():
             if scores:
-                lines.append(
-                    f"| {row} | {len(scores)} "
-                    f"| {mean(scores, future_ratio)} "
-                    f"| {mean(scores, gap('moving_object_accuracy', 'moving_object_majority_baseline'))} "
-                    f"| {mean(scores, lambda s: s.get('direction_cosine'))} |"
-                )
+                lines.append(f"| {row} | {len(scores)} | {readout_cells(scores)} |")
     return lines
 
 

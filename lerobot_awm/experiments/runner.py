@@ -37,6 +37,14 @@ RESULTS_VERSION = 1
 DIAGNOSE_FIRST_SEED = 100_000  # recorder seeds of the held-out episodes: beyond every training attempt
 DIAGNOSE_FRAMES = 256
 # What a cell keeps of diagnose's report: the world model's scores next to the policy's success.
+# The readout's scores (diagnose's report, and its token probe for any model's future tokens).
+READOUT_METRICS = (
+    "position_error_future_m",
+    "position_error_future_slot_mean_m",
+    "moving_object_accuracy",
+    "moving_object_majority_baseline",
+    "direction_cosine",
+)
 WORLD_MODEL_METRICS = (
     "align_cosine",
     "align_cosine_current_frame",
@@ -44,18 +52,7 @@ WORLD_MODEL_METRICS = (
     "align_target_current_vs_future",
     "obj_cosine",
     "obj_cosine_shuffled",
-    "position_error_future_m",
-    "position_error_future_slot_mean_m",
-    "moving_object_accuracy",
-    "moving_object_majority_baseline",
-    "direction_cosine",
-)
-TOKEN_PROBE_METRICS = (
-    "position_error_future_m",
-    "position_error_future_slot_mean_m",
-    "moving_object_accuracy",
-    "moving_object_majority_baseline",
-    "direction_cosine",
+    *READOUT_METRICS,
 )
 OUTCOMES_FILE = "outcomes.jsonl"  # per-episode outcomes the suites' envs append (lerobot_awm.envs.outcomes)
 
@@ -309,7 +306,7 @@ class ExperimentRunner:
             )
         # The same readout scores from a linear read of the future tokens: defined for policy-only too.
         if tokens := report.get("token_probe"):
-            scores["token_probe"] = {key: tokens.get(key) for key in TOKEN_PROBE_METRICS}
+            scores["token_probe"] = {key: tokens.get(key) for key in READOUT_METRICS}
         return {"world_model": scores}
 
     def _trained(self, row: Row) -> Row:

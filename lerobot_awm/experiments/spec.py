@@ -54,8 +54,11 @@ class Dataset:
     def to_json(self) -> dict:
         """The dataset as written in results files; `cameras` only when set, so that results recorded before
         the field existed still match their definition."""
-        out = {"suite_spec": self.suite_spec, "episodes_per_task": self.episodes_per_task}
-        out["render_size"] = self.render_size
+        out = {
+            "suite_spec": self.suite_spec,
+            "episodes_per_task": self.episodes_per_task,
+            "render_size": self.render_size,
+        }
         if self.cameras:
             out["cameras"] = self.cameras
         return out
