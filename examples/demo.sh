@@ -10,11 +10,14 @@ source examples/common.sh
 PY=.venv/bin/python
 took() { echo "   ($1 took $(( SECONDS - $2 )) s)"; }
 HELDOUT="$OUT/heldout_${TASK}_10_${SIZE}px"  # 10 expert episodes from training seeds 1000+ (never trained on)
+EXPLAIN="$OUT/eval/explain"  # the drawn rationales, next to lerobot-eval's eval_info.json, videos and rationales
 
+start=$SECONDS
 if [ ! -f "$DATA/meta/info.json" ]; then
-    echo "== 1/6 recording $EPISODES expert episodes of $TASK into $DATA"
+    echo "== 1/6 recording $EPISODES expert episodes of $TASK into $DATA (progress bar below)"
     $PY -m lerobot_awm.envs.recording --suite "metaworld:$TASK" --episodes-per-task "$EPISODES" \
         --root "$DATA" --repo-id "local/awm_demo_$TASK" --render-size "$SIZE"
+    took recording "$start"
 else
     echo "== 1/6 reusing the dataset in $DATA"
 fi
@@ -40,25 +43,29 @@ print(f"success {overall['pc_success']:.1f}% over {overall['n_episodes']} episod
 PYEOF
 ls "$OUT/eval/rationales" | head -3
 
-echo "== 5/6 rationales checked against the real future, drawn on rollout frames"
-rm -rf "$OUT/explain"
+echo "== 5/6 rationales checked against the real future in 2 closed-loop episodes, drawn on rollout frames (~2 min)"
+start=$SECONDS
+rm -rf "$EXPLAIN"
 $PY -m lerobot_awm.explain --policy-path "$OUT/train/checkpoints/last/pretrained_model" \
-    --suite "metaworld:$TASK" --episodes 2 --out "$OUT/explain"
-$PY - "$OUT/explain/rationales_000.json" <<'PYEOF'
+    --suite "metaworld:$TASK" --episodes 2 --out "$EXPLAIN"
+$PY - "$EXPLAIN/rationales_000.json" <<'PYEOF'
 import json, sys
 chunks = json.load(open(sys.argv[1]))["chunks"]
 for chunk in chunks[:4]:
     print(f"step {chunk['step']:3d}: {chunk['rationale']['sentence']}")
 PYEOF
-echo "drawn rationales: $OUT/explain/rationale_000.png (first four chunks), rationale_000.gif (every chunk)"
+echo "drawn rationales: $EXPLAIN/rationale_000.png (first four chunks), rationale_000.gif (every chunk)"
+took "checking and drawing" "$start"
 
-echo "== 6/6 the world model against the real future of held-out expert episodes"
+echo "== 6/6 the world model against the real future of 10 held-out expert episodes (~2 min)"
+start=$SECONDS
 if [ ! -f "$HELDOUT/meta/info.json" ]; then
     $PY -m lerobot_awm.envs.recording --suite "metaworld:$TASK" --episodes-per-task 10 --seed 1000 \
         --root "$HELDOUT" --repo-id "local/awm_heldout_$TASK" --render-size "$SIZE"
 fi
 $PY -m lerobot_awm.diagnose --policy-path "$OUT/train/checkpoints/last/pretrained_model" \
     --dataset-root "$HELDOUT" --frames 512 --out "$OUT/diagnose.json"
+took diagnosis "$start"
 
 CHECKPOINT="$OUT/train/checkpoints/last/pretrained_model"
 echo
@@ -69,7 +76,7 @@ overall = json.load(open(sys.argv[1]))["overall"]
 print(f"success:     {overall['pc_success']:.1f}% on {overall['n_episodes']} unseen scenes")
 PYEOF
 echo "checkpoint:  $CHECKPOINT  (lerobot-eval --policy.path=$CHECKPOINT ...)"
-echo "rationales:  $OUT/explain/rationale_000.png, $OUT/explain/rationale_000.gif, $OUT/eval/rationales/"
+echo "rationales:  $EXPLAIN/rationale_000.png, $EXPLAIN/rationale_000.gif, $OUT/eval/rationales/"
 echo "diagnosis:   $OUT/diagnose.json"
 echo "compare with LeRobot's ACT on the same data and test scenes (3 seeds, 2 suites: hours on 2 cores):"
 echo "  .venv/bin/python -m lerobot_awm.experiments run benchmarks/experiments/button_press_test.json --rows awm_vla,act"

@@ -92,6 +92,7 @@ ADDED_FIELDS: dict[str, str] = {
                             "training-only",
     "encoder_init_path": "None: encoders start from their own initialisation, as before; read only when a "
                          "policy is built fresh, never on load",
+    "action_context": '"observation": the actions cross-attend to the vision-language tokens, as before',
 }
 
 # Added field whose default is not what files without it meant -> the value such files get. Every new
@@ -349,6 +350,9 @@ def apply_field_aliases(config) -> None:
 
 
 HUB_CHECKPOINT_FILES = ("config.json", "model.safetensors")
+# What lerobot-train pushes besides; the policy loads without them, LeRobot's processor loader does not (and
+# when they are missing it suggests a normalisation migration that does not apply).
+HUB_PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
 
 
 def checkpoint_config_file(name_or_path, kwargs: dict) -> str | None:
@@ -362,7 +366,7 @@ def checkpoint_config_file(name_or_path, kwargs: dict) -> str | None:
     from huggingface_hub import hf_hub_download
 
     paths = {}
-    for filename in HUB_CHECKPOINT_FILES:
+    for filename in HUB_CHECKPOINT_FILES + HUB_PROCESSOR_FILES:
         try:
             paths[filename] = hf_hub_download(
                 repo_id=str(name_or_path), filename=filename, revision=kwargs.get("revision"),
@@ -370,9 +374,18 @@ def checkpoint_config_file(name_or_path, kwargs: dict) -> str | None:
                 local_files_only=kwargs.get("local_files_only", False),
             )  # fmt: skip
         except (OSError, ValueError) as error:  # not found, not cached while offline, unreachable
-            raise FileNotFoundError(
+            where = (
                 f"awm_vla checkpoint `{name_or_path}`: `{filename}` is missing from the repository or, "
-                f"offline, from the Hugging Face cache ({type(error).__name__}). A checkpoint holds "
-                f"{', '.join(HUB_CHECKPOINT_FILES)}."
+                f"offline, from the Hugging Face cache ({type(error).__name__})."
+            )
+            if filename in HUB_PROCESSOR_FILES:
+                logger.warning(
+                    "%s The policy loads, but lerobot-eval and make_pre_post_processors(pretrained_path=...) "
+                    "need the processors that lerobot-train pushes (%s).",
+                    where, ", ".join(HUB_PROCESSOR_FILES),
+                )  # fmt: skip
+                continue
+            raise FileNotFoundError(
+                f"{where} A checkpoint holds {', '.join(HUB_CHECKPOINT_FILES)}."
             ) from error
     return paths["config.json"]

@@ -19,6 +19,7 @@ VISION_BACKBONES = ("cnn", "pretrained")
 OBJECT_TARGET_SOURCES = ("state", "pixels")
 FUTURE_PADDING_MODES = ("mask", "last_frame")
 GLOBAL_TARGETS = ("vl_tokens", "camera_tokens")
+ACTION_CONTEXTS = ("observation", "future_tokens")
 MGDA_NORMALIZATIONS = ("none", "l2", "loss", "loss+")
 
 
@@ -70,6 +71,13 @@ class AWMVLAConfig(PreTrainedConfig):
         dit_observation_conditioning (bool): Every DiT block's adaptive norm also reads the pooled
             vision-language tokens and the state (Diffusion Policy's FiLM), not only the flow-matching time;
             chosen on validation scenes (README, "Choosing settings on validation scenes").
+        action_context (str): What the action tokens read the scene from. "observation": one sequence
+            [state | future tokens | actions] whose blocks all cross-attend to the vision-language tokens (the
+            future tokens are a side branch the actions may ignore). "future_tokens": the blocks up to
+            alignment_layer compute the future tokens from the vision-language tokens, and the blocks after it
+            compute the actions from the state and those future tokens only, so the actions follow what the
+            world model predicts and the rationale describes (needs future tokens and blocks after
+            alignment_layer).
         dropout (float): Dropout in attention and MLP layers.
         image_shift (int): Random-shift augmentation in training: frames padded by this many border pixels
             and cropped back at a random offset, per image (DrQ); 0 = off. Never applied at inference.
@@ -166,6 +174,7 @@ class AWMVLAConfig(PreTrainedConfig):
     num_future_tokens: int = 32  # Learnable future tokens M in the DiT sequence (0: none, policy-only)
     alignment_layer: int = 6  # Future-token activations are read after this many DiT blocks
     dit_observation_conditioning: bool = True  # DiT norms read pooled VL tokens and state besides the time
+    action_context: str = "observation"  # Actions read "observation" (VL tokens) or only "future_tokens"
     dropout: float = 0.0  # Dropout in attention and MLP layers
     image_shift: int = 0  # Training-only random shift of frames by up to this many pixels (DrQ); 0 = off
 
@@ -278,6 +287,17 @@ class AWMVLAConfig(PreTrainedConfig):
             "alignment_layer",
             f"in [1, dit_layers={self.dit_layers}]",
         )
+        require(
+            self.action_context in ACTION_CONTEXTS, "action_context", f"one of {ACTION_CONTEXTS}"
+        )
+        require(
+            self.action_context == "observation"
+            or (self.num_future_tokens >= 1 and self.cross_attention_after_alignment_layer),
+            "action_context",
+            '"observation" unless num_future_tokens >= 1 and a cross-attention block (an even one, from 0) '
+            f"follows alignment_layer={self.alignment_layer} among dit_layers={self.dit_layers} "
+            '("future_tokens" computes the actions in those blocks, which read the future tokens)',
+        )
         require(self.vision_keypoints >= 0, "vision_keypoints", "a non-negative number of keypoints")
         require(
             self.vision_keypoints == 0 or self.vision_backbone == "cnn",
@@ -334,6 +354,11 @@ class AWMVLAConfig(PreTrainedConfig):
             num_warmup_steps=self.scheduler_warmup_steps,
             num_decay_steps=self.scheduler_decay_steps,
         )
+
+    @property
+    def cross_attention_after_alignment_layer(self) -> bool:
+        """Whether a DiT block after `alignment_layer` cross-attends (even blocks, counting from 0, do)."""
+        return any(block % 2 == 0 for block in range(self.alignment_layer, self.dit_layers))
 
     @property
     def uses_future_frames(self) -> bool:

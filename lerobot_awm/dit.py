@@ -1,4 +1,5 @@
-"""Flow-matching DiT action head over the sequence [state | M future tokens | noised action chunk]."""
+"""Flow-matching DiT action head over [state | M future tokens | noised action chunk], or over the first two
+and then [state | noised action chunk] reading them (`action_context`)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from .layers import AdaLNDiTBlock, TimestepEmbedding
 
 class DiTOutput(NamedTuple):
     velocity: Tensor  # (B, chunk, A)
-    aligned_hidden: Tensor  # (B, 1 + M + chunk, D) the sequence after block `alignment_layer`
+    aligned_hidden: Tensor  # (B, 1 + M [+ chunk], D) the sequence after block `alignment_layer`
     future_activations: Tensor  # (B, M, D) its future-token part, which the alignment objectives read
 
 
@@ -23,14 +24,22 @@ class FlowMatchingDiT(nn.Module):
     are read for alignment (FLARE reads after block 6 of 8). With `observation_conditioning` every block's
     adaptive norm reads the pooled vision-language tokens and the state besides the time (Diffusion Policy's
     FiLM conditioning), so the observation shapes every block directly, not only through cross-attention.
+
+    `action_context="future_tokens"` makes the world model the actions' only view of the scene: blocks up to
+    `alignment_layer` run on [state | future tokens] alone (they read the vision-language tokens, not the
+    noise or the time), and the blocks after it run on [state | noised action chunk], conditioned on the time
+    and the state, with their cross-attention reading the future tokens at the alignment layer instead of the
+    vision-language tokens. Whatever the actions know of the scene then passes through the activations
+    that the alignment losses shape and the rationale reads.
     """
 
     def __init__(self, *, state_dim: int, action_dim: int, chunk_size: int, num_future_tokens: int, dim: int,
                  num_heads: int, mlp_ratio: float, dropout: float, num_layers: int, alignment_layer: int,
-                 observation_conditioning: bool = False):
+                 observation_conditioning: bool = False, action_context: str = "observation"):
         super().__init__()
         self.num_future_tokens = num_future_tokens
         self.alignment_layer = alignment_layer
+        self.action_context = action_context
         self.state_proj = nn.Sequential(
             nn.Linear(state_dim, dim), nn.GELU(approximate="tanh"), nn.Linear(dim, dim)
         )
@@ -51,8 +60,9 @@ class FlowMatchingDiT(nn.Module):
 
     def shared_parameters(self) -> list[nn.Parameter]:
         """The parameters that every loss reaches: everything up to block `alignment_layer` (exact MGDA)."""
-        shared = [*self.state_proj.parameters(), *self.action_in.parameters(), self.action_position,
-                  *self.time_embed.parameters()]
+        shared = list(self.state_proj.parameters())
+        if self.action_context == "observation":  # the actions and the time enter the blocks every loss reads
+            shared += [*self.action_in.parameters(), self.action_position, *self.time_embed.parameters()]
         if self.observation_embed is not None:
             shared.extend(self.observation_embed.parameters())
         if self.future_tokens is not None:
@@ -65,28 +75,38 @@ class FlowMatchingDiT(nn.Module):
                 future_token_offset: Tensor | None = None) -> DiTOutput:
         """state: (B, S); noisy_actions: (B, chunk, A); time: (B,); context: (B, Q, D).
 
-        `future_token_offset` (1 or B, M, D) is added to the learned future tokens: a probe of what the
-        actions and the rationale owe to them (lerobot_awm.explain), which leaves the parameters untouched.
+        `future_token_offset` (1 or B, M, D) is added to the future-token activations after block
+        `alignment_layer`, where the rationale reads them and the later blocks read them from: an intervention
+        on the world model's prediction (lerobot_awm.explain) that leaves the parameters untouched.
         """
         batch = state.shape[0]
         state_token = self.state_proj(state)  # (B, D)
+        actions = self.action_in(noisy_actions) + self.action_position  # (B, chunk, D)
         parts = [state_token.unsqueeze(1)]  # (B, 1, D)
         if self.future_tokens is not None:
-            tokens = (
-                self.future_tokens
-                if future_token_offset is None
-                else self.future_tokens + future_token_offset
-            )
-            parts.append(tokens.expand(batch, -1, -1))  # (B, M, D)
-        parts.append(self.action_in(noisy_actions) + self.action_position)  # (B, chunk, D)
-        x = torch.cat(parts, dim=1)  # (B, 1 + M + chunk, D)
-        conditioning = self.time_embed(time)  # (B, D)
+            parts.append(self.future_tokens.expand(batch, -1, -1))  # (B, M, D)
+        # (B, D): the world blocks of "future_tokens" read neither the noise nor the time
+        if self.action_context == "observation":
+            parts.append(actions)
+            conditioning = self.time_embed(time)
+        else:
+            conditioning = torch.zeros_like(state_token)
         if self.observation_embed is not None:
             conditioning = conditioning + self.observation_embed(context.mean(dim=1)) + state_token
-        aligned_hidden = x
-        for depth, block in enumerate(self.blocks, start=1):
+        x = torch.cat(parts, dim=1)  # (B, 1 + M [+ chunk], D)
+        for block in self.blocks[: self.alignment_layer]:
             x = block(x, conditioning, context)
-            if depth == self.alignment_layer:
-                aligned_hidden = x
+        if future_token_offset is not None:
+            future = x[:, 1 : 1 + self.num_future_tokens] + future_token_offset
+            x = torch.cat([x[:, :1], future, x[:, 1 + self.num_future_tokens :]], dim=1)
+        aligned_hidden = x  # (B, 1 + M [+ chunk], D)
+        if self.action_context == "future_tokens":
+            # (B, M, D): the action blocks' only view of the scene (not the state token's world-block output,
+            # which would pass the scene around the future tokens)
+            context = aligned_hidden[:, 1:]
+            conditioning = self.time_embed(time) + state_token
+            x = torch.cat([state_token.unsqueeze(1), actions], dim=1)  # (B, 1 + chunk, D)
+        for block in self.blocks[self.alignment_layer :]:
+            x = block(x, conditioning, context)
         velocity = self.action_out(self.out_norm(x[:, -noisy_actions.shape[1]:]))  # (B, chunk, A)
         return DiTOutput(velocity, aligned_hidden, aligned_hidden[:, 1 : 1 + self.num_future_tokens])

@@ -10,9 +10,10 @@ the objects really reached. Automatic metrics, in place of the paper's human rat
     (next to the accuracy of always giving the more frequent answer);
   - direction cosine: predicted vs real displacement, over objects that really moved;
   - destination error: distance between the predicted and the real position H steps ahead;
-  - faithfulness (Meta-World, whose action[:3] moves the gripper): the future tokens are perturbed with
-    Gaussian noise; the cosine between the change of the rationale's gripper displacement and the change
-    of the chunk's summed gripper motion says whether the actions move the way the rationale says;
+  - faithfulness (Meta-World, whose action[:3] moves the gripper): the future-token activations are moved so
+    that the rationale's predicted gripper motion shifts by a few centimetres in a random direction; the
+    cosine between that shift and the change of the chunk's summed gripper motion says whether the actions
+    follow what the world model predicts;
   - empty slots named: chunks whose sentence names an object in a slot that the scene leaves empty.
 It writes `metrics.json`, the rationales per episode, and `rationale_<episode>.png`: rollout frames with the
 predicted motion of each moving object drawn as an arrow and the sentence under it.
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 from lerobot.envs.utils import preprocess_observation
 from lerobot.policies.factory import make_pre_post_processors
+from tqdm import tqdm
 
 from .configuration_awm_vla import camera_name
 from .envs.suites import parse_suite_spec
@@ -45,20 +47,49 @@ def policy_batch(obs: dict, instruction: str, preprocessor) -> dict:
     return preprocessor(batch)
 
 
-def _perturbation_faithfulness(
-    policy: AWMVLAPolicy, batch: dict, scale: float, draws: int, generator: torch.Generator
+def gripper_intervention(
+    policy: AWMVLAPolicy, activations: torch.Tensor, change: torch.Tensor
+) -> torch.Tensor:
+    """The smallest offset of the future-token activations (1, M, D) that changes the readout's predicted
+    gripper displacement (from now to H ahead) by `change` (3,) metres, to first order: the pseudo-inverse of
+    the displacement's Jacobian applied to it."""
+
+    def gripper_motion(future_activations: torch.Tensor) -> torch.Tensor:  # (1, M, D) -> (3,)
+        positions = policy.predicted_positions(future_activations)[0, :, 0]  # (2, 3): now, H ahead
+        return positions[1] - positions[0]
+
+    with torch.enable_grad():
+        jacobian = torch.autograd.functional.jacobian(gripper_motion, activations)
+    jacobian = jacobian.flatten(1).double()  # (3, M * D)
+    gram = jacobian @ jacobian.T  # (3, 3)
+    gram = gram + 1e-9 * gram.trace().clamp(min=1e-12) * torch.eye(3, dtype=gram.dtype)
+    offset = jacobian.T @ torch.linalg.solve(gram, change.double())  # (M * D,)
+    return offset.view_as(activations).to(activations.dtype)
+
+
+def _intervention_faithfulness(
+    policy: AWMVLAPolicy, batch: dict, shift: float, draws: int, generator: torch.Generator
 ) -> list[float]:
-    """Cosines between the change of the predicted gripper displacement and of the summed gripper actions."""
+    """Cosines between an intervention's change of the rationale's gripper motion and of the chunk's summed
+    gripper actions.
+
+    Each draw picks a random direction and adds to the future-token activations at the alignment layer the
+    smallest offset that moves the readout's predicted gripper displacement (now to H ahead) by `shift`
+    metres along it, to first order (the pseudo-inverse of its Jacobian). The actions follow the world model
+    when they then move the way the rationale's prediction moved: a cosine near 1; actions that ignore it
+    give 0.
+    """
     cfg = policy.config
     noise = torch.randn(1, cfg.chunk_size, cfg.action_feature.shape[0], generator=generator)
     base_actions = policy.predict_action_chunk(batch, noise=noise)[0, : cfg.n_action_steps, :3].sum(0)
+    activations = policy.last_future_activations  # (1, M, D)
     base = policy.last_rationale[0]["objects"][0]
     base_motion = np.subtract(base["position_future"], base["position_now"])
+
     cosines = []
     for _ in range(draws):
-        offset = scale * torch.randn(
-            1, cfg.num_future_tokens, cfg.hidden_dim, generator=generator
-        )  # (1, M, D)
+        direction = torch.nn.functional.normalize(torch.randn(3, generator=generator), dim=0)
+        offset = gripper_intervention(policy, activations, shift * direction)
         actions = policy.predict_action_chunk(batch, noise=noise, future_token_offset=offset)
         gripper = policy.last_rationale[0]["objects"][0]
         d_rationale = np.subtract(gripper["position_future"], gripper["position_now"]) - base_motion
@@ -75,7 +106,7 @@ def explain(
     episodes: int,
     out: Path,
     episode_length: int | None,
-    perturbation: float,
+    gripper_shift: float,
     draws: int,
     seed: int,
 ) -> dict:
@@ -106,7 +137,7 @@ def explain(
     }
     faithfulness, successes = [], []
     chunks, named_empty = 0, 0  # chunks, and those whose sentence names a slot the scene leaves empty
-    for episode in range(episodes):
+    for episode in tqdm(range(episodes), desc="explain", unit="episode"):
         task = tasks[episode % len(tasks)]
         kwargs = {
             "seed_split": "eval",
@@ -132,7 +163,7 @@ def explain(
                 if cameras:
                     frames.append(obs["pixels"][cameras[0]].copy())
                 if draws:
-                    faithfulness += _perturbation_faithfulness(policy, batch, perturbation, draws, generator)
+                    faithfulness += _intervention_faithfulness(policy, batch, gripper_shift, draws, generator)
             poses.append((obs["objects.pose"][:, :3].copy(), obs["objects.present"].copy()))
             if cameras:
                 boxes.append(obs[f"objects.box.{cameras[0]}"].copy())
@@ -232,10 +263,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--episode-length", type=int, default=None)
     parser.add_argument(
-        "--perturbation", type=float, default=0.5, help="std of the noise added to the future tokens"
+        "--gripper-shift",
+        type=float,
+        default=0.05,
+        help="metres by which each faithfulness intervention moves the predicted gripper motion",
     )
     parser.add_argument(
-        "--draws", type=int, default=4, help="perturbations per chunk for faithfulness (0: skip)"
+        "--draws", type=int, default=4, help="interventions per chunk for faithfulness (0: skip)"
     )
     parser.add_argument(
         "--seed",
@@ -251,7 +285,7 @@ def main() -> None:
         args.episodes,
         args.out,
         args.episode_length,
-        args.perturbation,
+        args.gripper_shift,
         args.draws,
         args.seed,
     )

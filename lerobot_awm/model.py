@@ -108,6 +108,7 @@ class AWMVLAModel(nn.Module):
             num_layers=config.dit_layers,
             alignment_layer=config.alignment_layer,
             observation_conditioning=config.dit_observation_conditioning,
+            action_context=config.action_context,
             **width,
         )
         # No parameters, so it leaves the initial weights (and old checkpoints' keys) as they were.

@@ -106,8 +106,8 @@ class AWMVLAPolicy(PreTrainedPolicy):
         """Sample an action chunk (B, chunk_size, action_dim) with `num_inference_steps` Euler steps.
 
         Reads only the current frame: a time axis, if present, is cut to its first entry, and the target
-        encoder never runs. `future_token_offset` (1 or B, M, D) is added to the learned future tokens
-        (a probe of what the actions and rationales owe to them).
+        encoder never runs. `future_token_offset` (1 or B, M, D) is added to the future-token activations
+        at the alignment layer (an intervention on the world model's prediction: what the actions owe to it).
         """
         self.eval()
         observation = read_observation(batch, self.config, need_future=False)
@@ -169,6 +169,11 @@ class AWMVLAPolicy(PreTrainedPolicy):
     def decode_objects(self, future_activations: Tensor) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         """Psi and the readout head: (B, M, D) -> readouts of the current and the future frame's K objects."""
         return self.model.object_alignment.decode(future_activations)
+
+    def predicted_positions(self, future_activations: Tensor) -> Tensor:
+        """The objects' positions the rationale reads (B, 2, K, 3), now and H ahead, differentiable in the
+        future-token activations (B, M, D): for interventions that move a prediction on purpose."""
+        return self.model.object_alignment.positions(future_activations)
 
     # --- checkpoints ---------------------------------------------------------------------------------
 

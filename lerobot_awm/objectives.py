@@ -172,6 +172,10 @@ class ObjectAlignmentObjective(nn.Module):
         """Psi, then the readout: (B, M, D) -> readouts of the current and of the future frame's K objects."""
         return self.read(self.predict(future_activations))
 
+    def positions(self, future_activations: Tensor) -> Tensor:
+        """Psi, then the readout's positions, with gradients: (B, M, D) -> (B, 2, K, 3), now and H ahead."""
+        return self.readout(self.predict(future_activations))["position"]
+
     @torch.no_grad()
     def read(self, predicted: Tensor) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         """The readout of Psi's embeddings (B, 2, K, D): readouts of the current and the future frame."""

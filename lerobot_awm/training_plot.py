@@ -23,6 +23,7 @@ COUNTERS = {"smpl", "ep", "epch", "smp/s", "samples", "episodes", "epochs", "sam
 PANELS = {  # title -> which logged names go in it
     "losses": lambda name: name == "loss" or name.startswith("loss_"),
     "loss weights": lambda name: name.startswith("weight_"),
+    "gradient cosines": lambda name: name.startswith("grad_cos_"),  # why MGDA weighs the losses as it does
     "alignment monitors": lambda name: any(w in name for w in ("cosine", "spread", "valid_fraction")),
     "optimisation": lambda name: (
         name in {"lr", "grdn", "updt_s", "data_s", "grad_norm", "update_s", "dataloading_s"}

@@ -9,6 +9,7 @@ Only the network calls are replaced (in the `lerobot-train` subprocess this file
 import fnmatch
 import json
 import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -64,6 +65,7 @@ def test_push_uploads_weights_config_processors_train_config_and_a_card(first_ru
     card = (uploaded / "README.md").read_text()
     assert "pip install lerobot_policy_awm_vla" in card  # how to install the plugin
     assert DATASET_REPO_ID in card and "awm_vla" in card  # what it was trained on, and as what
+    assert "| Training steps | 3 |" in card  # for how long
     train_config = json.loads((uploaded / "train_config.json").read_text())
     assert train_config["steps"] == 3 and train_config["dataset"]["repo_id"] == DATASET_REPO_ID
 
@@ -90,24 +92,29 @@ def test_a_pulled_checkpoint_acts_like_the_local_one(first_run, tmp_path, monkey
     assert torch.equal(actions[0], actions[1])
 
 
-def test_lerobot_eval_runs_a_checkpoint_by_repo_id(first_run, tmp_path):
+def test_lerobot_eval_runs_a_checkpoint_by_repo_id_as_the_local_one(first_run, tmp_path):
     """In the suite's own env: the policy was trained on its video recording (test_video_dataset.py)."""
     from test_cli import run_cli
 
     cache = tmp_path / "hub-cache"
     cache_as_downloaded(first_run.uploaded, cache, HUB_REPO_ID)
     os.environ["HF_HUB_CACHE"] = str(cache)
+    results = []
     try:
-        run_cli([
-            Path(sys.executable).parent / "lerobot-eval", f"--policy.path={HUB_REPO_ID}",
-            "--policy.device=cpu",
-            "--env.type=awm_metaworld", "--env.task=button-press-topdown", "--env.render_size=48",
-            "--env.episode_length=16", "--eval.n_episodes=1", "--eval.batch_size=1",
-            "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}",
-        ], cwd=tmp_path)  # fmt: skip
+        for name, source in (("hub", HUB_REPO_ID), ("local", first_run.checkpoint)):
+            run_cli([
+                Path(sys.executable).parent / "lerobot-eval", f"--policy.path={source}",
+                "--policy.device=cpu",
+                "--env.type=awm_metaworld", "--env.task=button-press-topdown", "--env.render_size=48",
+                "--env.episode_length=16", "--eval.n_episodes=1", "--eval.batch_size=1",
+                "--eval.use_async_envs=false", f"--output_dir={tmp_path / name}",
+            ], cwd=tmp_path)  # fmt: skip
+            results.append(json.loads((tmp_path / name / "eval_info.json").read_text())["overall"])
     finally:
         del os.environ["HF_HUB_CACHE"]
-    assert json.loads((tmp_path / "eval" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+    assert results[0]["n_episodes"] == 1
+    for key in ("avg_sum_reward", "avg_max_reward", "pc_success"):  # same seed, same rollout
+        assert results[0][key] == results[1][key], key
 
 
 def test_a_file_missing_from_the_cached_repo_is_named(first_run, tmp_path, monkeypatch):
@@ -121,6 +128,23 @@ def test_a_file_missing_from_the_cached_repo_is_named(first_run, tmp_path, monke
     monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
     with pytest.raises(FileNotFoundError, match=rf"{HUB_REPO_ID}.*model\.safetensors"):
         AWMVLAPolicy.from_pretrained(HUB_REPO_ID)
+
+
+def test_a_processor_missing_from_the_cached_repo_is_named(first_run, tmp_path, monkeypatch, caplog):
+    """The policy still loads; the warning names the repository and the file before LeRobot's processor
+    loader fails on it (with a migration hint that does not apply)."""
+    from huggingface_hub import constants
+
+    from lerobot_awm import AWMVLAPolicy
+
+    snapshot = cache_as_downloaded(first_run.uploaded, tmp_path / "hub-cache", HUB_REPO_ID)
+    (snapshot / "policy_preprocessor.json").unlink()
+    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hub-cache"))
+    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
+    with caplog.at_level("WARNING", logger="lerobot_awm.checkpoint_compat"):
+        AWMVLAPolicy.from_pretrained(HUB_REPO_ID)
+    assert re.search(rf"{HUB_REPO_ID}.*policy_preprocessor\.json.* is missing", caplog.text)
+    assert "policy_postprocessor.json` is missing" not in caplog.text
 
 
 if __name__ == "__main__":

@@ -232,7 +232,7 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     from lerobot_awm.explain import explain
 
     suite = f"metaworld:{TASKS_RECORDED[0]}"
-    metrics = explain(str(checkpoint), suite, 1, tmp_path / "explain", 6, perturbation=0.5, draws=1, seed=0)
+    metrics = explain(str(checkpoint), suite, 1, tmp_path / "explain", 6, gripper_shift=0.05, draws=1, seed=0)
     assert metrics["chunks"] == 3 and 0 <= metrics["chunks_naming_an_empty_slot"] <= 3  # 6 steps, 2 per chunk
     assert metrics["faithfulness_draws"] <= 3 and metrics["objects_scored"] > 0
     written = sorted(p.name for p in (tmp_path / "explain").iterdir())

@@ -48,7 +48,10 @@ def test_a_log_without_training_lines_is_a_clear_error(tmp_path):
 def test_offline_wandb_training_logs_every_sub_loss_and_weight_as_a_number(first_run, tmp_path):
     (run_file,) = glob.glob(str(first_run.train_dir / "wandb" / "offline-run-*" / "run-*.wandb"))
     series = read_wandb_run(Path(run_file))
-    for name in ("loss", "loss_fm", "loss_align", "loss_obj", "weight_fm", "weight_align", "align_cosine"):
+    logged = ["loss", "loss_fm", "loss_align", "loss_obj", "weight_fm", "weight_align", "weight_obj"]
+    logged += ["align_cosine", "obj_cosine", "grad_cos_fm_align", "grad_cos_fm_obj", "grad_cos_align_obj"]
+    for name in logged:
         assert [step for step, _ in series[name]] == [1, 2, 3], name
+        assert all(isinstance(value, float) for _, value in series[name]), name
     main([run_file, "--out", str(tmp_path / "wandb.png")])
     assert (tmp_path / "wandb.png").is_file()
