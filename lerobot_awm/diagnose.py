@@ -25,6 +25,12 @@ activations (last Euler step) are compared with the real frame `future_offset` s
   - object_probe: the same linear read of the future positions from Psi's predicted future object embeddings
     and from the target embeddings of the future frame: what a readout could get out of the world model, to
     tell a world model that does not know where objects go from a readout head that cannot read it;
+  - faithfulness_swap_cosine (suites whose slot 0 is the gripper that action[:3] moves, i.e. Meta-World): each
+    frame's future-token activations at the alignment layer are replaced by another frame's (the previous one
+    in the batch); the cosine between the change of the readout's predicted gripper motion and the change of
+    the chunk's summed gripper actions (same noise) says whether the actions go where the world model says.
+    The intervention stays on activations the model produces, unlike `explain`'s small shift along the
+    readout's gradient, which may leave them;
   - token_probe: the readout scores (positions now and ahead, moves or not, direction) of a linear read of the
     future-token activations themselves, fit on other episodes. It needs no alignment head, so a policy-only
     checkpoint (whose future tokens only the action loss trains) gets it too: the floor that alignment must
@@ -44,8 +50,10 @@ import torch.nn.functional as F  # noqa: N812
 from .alignment import target_spread
 from .files import write_json_atomically
 from .metrics import matched_and_shuffled, mean_or_none, position_probe, readout_report, token_probe
-from .objects import OBJECTS_POSE, OBJECTS_PRESENT
+from .objects import OBJECT_VOCABULARY, OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT
 from .offline import load_checkpoint, sample_frames
+
+GRIPPER_CLASS = OBJECT_VOCABULARY.index("gripper")  # slot 0 of Meta-World scenes, moved by action[:3]
 
 
 def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, seed: int) -> dict:
@@ -60,6 +68,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
     align, align_shuffled, align_current, spreads, obj, obj_shuffled = [], [], [], [], [], []
     target_now_future = []
     real_now, real_future, predicted_now, predicted_future, present, presence_correct = [], [], [], [], [], []
+    swap_cosines = []
     scene = {"online": [], "target": []}
     future_objects = {"predicted": [], "target": []}  # (B, K * D) per batch
     episodes, tokens, annotated = [], [], []  # annotated: (B, 2, K, 3) positions and (B, 2, K) presence
@@ -103,6 +112,8 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
             obj_shuffled += shuffled
             future_objects["predicted"].append(probe.object_predicted[:, 1].flatten(1).numpy())
             future_objects["target"].append(probe.object_target[:, 1].flatten(1).numpy())
+            if bool((batch[OBJECTS_CLASS_ID][:, 0, 0] == GRIPPER_CLASS).all()):
+                swap_cosines += swap_faithfulness(policy, batch)
             predicted_now.append(probe.readout_now["position"].numpy())
             predicted_future.append(probe.readout_future["position"].numpy())
             real_now.append(probe.object_pose[:, 0, :, :3].numpy())
@@ -132,6 +143,9 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
         "obj_cosine": mean_or_none(obj),
         "obj_cosine_shuffled": mean_or_none(obj_shuffled),
     }
+    if swap_cosines:
+        report["faithfulness_swap_cosine"] = mean_or_none(swap_cosines)
+        report["faithfulness_swap_pairs"] = len(swap_cosines)
     if cfg.object_alignment:
         report["slot_presence_accuracy"] = mean_or_none(presence_correct)
         report.update(
@@ -162,6 +176,33 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
             for name, embeddings in future_objects.items()
         }
     return report
+
+
+@torch.inference_mode()
+def swap_faithfulness(policy, batch: dict) -> list[float]:
+    """Per frame, the cosine between the changes of the predicted gripper motion (readout, now to H ahead) and
+    of the summed gripper actions of the executed chunk when its future-token activations become another
+    frame's; frames whose prediction or actions do not change are left out."""
+    cfg = policy.config
+    batch_size = batch[OBJECTS_POSE].shape[0]
+    if batch_size < 2:
+        return []
+    noise = torch.randn(batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
+    steps = cfg.n_action_steps
+
+    def gripper_motion() -> torch.Tensor:  # (B, 3) of the last prediction
+        positions = policy.predicted_positions(policy.last_future_activations)[:, :, 0]  # (B, 2, 3)
+        return positions[:, 1] - positions[:, 0]
+
+    own_actions = policy.predict_action_chunk(batch, noise=noise)[:, :steps, :3].sum(1)  # (B, 3)
+    own = policy.last_future_activations  # (B, M, D)
+    own_motion = gripper_motion()
+    other_actions = policy.predict_action_chunk(
+        batch, noise=noise, future_token_offset=own.roll(1, dims=0) - own
+    )[:, :steps, :3].sum(1)
+    d_motion, d_actions = gripper_motion() - own_motion, other_actions - own_actions  # (B, 3)
+    changed = (d_motion.norm(dim=-1) > 1e-6) & (d_actions.norm(dim=-1) > 1e-6)
+    return F.cosine_similarity(d_motion, d_actions, dim=-1)[changed].tolist()
 
 
 def annotated_positions(batch: dict) -> tuple[np.ndarray, np.ndarray] | None:

@@ -8,6 +8,7 @@ setting.
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +101,7 @@ class FakeCLIs:
                     "align_cosine_current_frame": 0.7,
                     "align_cosine_shuffled": 0.5,
                     "align_target_current_vs_future": 0.95,
+                    "faithfulness_swap_cosine": 0.45,
                     "scene_probe": {"target": {"position_error_m": 0.03, "slot_mean_error_m": 0.06}},
                     "object_probe": {"predicted": {"position_error_m": 0.02, "slot_mean_error_m": 0.08}},
                 }
@@ -325,9 +327,33 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_and_policy_only_get
     table = markdown(json.loads((tmp_path / "results" / "tiny.json").read_text()))
     assert "World model" in table and "| awm | 1 | +0.200 | +0.050 | +0.400 |" in table
     world_row = next(line for line in table.splitlines() if line.startswith("| awm | 1 | +0.200"))
-    assert world_row.endswith("| +0.500 |")  # the target probe
+    assert world_row.endswith("| +0.500 | +0.450 |")  # the target probe, the swap faithfulness
     assert "| awm | 1 | +0.400 |" in table and "| policy_only | 1 | +0.800 |" in table  # token probe
     assert table.count("| policy_only | 1 |") == 2  # a token-probe row per budget, no world-model row
+
+
+def test_rediagnose_adds_newer_scores_to_finished_cells_whose_checkpoint_is_kept(tmp_path):
+    fake = FakeCLIs()
+    runner(tmp_path, fake, seeds=[0, 1], budgets=[4], diagnose_episodes=3).run()
+    results_file = tmp_path / "results" / "tiny.json"
+    awm_cells = {k for k, c in json.loads(results_file.read_text())["cells"].items() if "world_model" in c}
+    assert len(awm_cells) == 2
+
+    def newer_diagnose(command: list[str], log_file: Path) -> float:  # diagnose has gained a score
+        seconds = fake(command, log_file)
+        if command[1:3] == ["-m", "lerobot_awm.diagnose"]:
+            out = Path(next(a for a in command if a.startswith("--out="))[len("--out="):])
+            out.write_text(json.dumps({**json.loads(out.read_text()), "faithfulness_swap_cosine": 0.6}))
+        return seconds
+
+    (gone,) = (tmp_path / "work" / "runs" / "awm").glob("*/seed1/train")
+    shutil.rmtree(gone)
+    again = runner(tmp_path, newer_diagnose, seeds=[0, 1], budgets=[4], diagnose_episodes=3)
+    assert again.rediagnose() == 1
+    cells = json.loads(results_file.read_text())["cells"]
+    scores = {cells[k]["seed"]: cells[k]["world_model"].get("faithfulness_swap_cosine") for k in awm_cells}
+    assert scores == {0: 0.6, 1: 0.45}  # seed 1's checkpoint is gone: its scores stay as they were
+    assert cells[next(iter(awm_cells))]["success_rate"] is not None
 
 
 def test_cells_keep_the_loss_weights_training_logged(tmp_path):

@@ -52,6 +52,13 @@ def main(argv: list[str] | None = None) -> None:
         metavar="SUITE_SPEC",
         help="run only the datasets of this suite spec (repeatable; e.g. metaworld:button-press-topdown)",
     )
+    rediagnose = commands.add_parser(
+        "rediagnose", help="diagnose finished cells again from their checkpoints (scores added since)"
+    )
+    rediagnose.add_argument("experiment", type=Path)
+    rediagnose.add_argument("--results-dir", type=Path, default=Path("benchmarks/results"))
+    rediagnose.add_argument("--work-dir", type=Path, default=Path("outputs/experiments"))
+    rediagnose.add_argument("--rows", default=None, help="comma-separated row names (default: every row)")
     report = commands.add_parser("report", help="rewrite the table and chart of a results file")
     report.add_argument("results", type=Path)
     readme = commands.add_parser("readme", help="regenerate a README's results blocks from results files")
@@ -59,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
     readme.add_argument("results", type=Path, nargs="+")
     args = parser.parse_args(argv)
 
-    if args.command == "run":
+    if args.command in ("run", "rediagnose"):
         experiment = load_experiment(args.experiment)
         results_path = args.results_dir / f"{experiment.name}.json"
         runner = ExperimentRunner(
@@ -68,7 +75,11 @@ def main(argv: list[str] | None = None) -> None:
             args.work_dir / experiment.name,
             on_save=lambda results: write_report(results, results_path),
         )
-        runner.run(args.rows.split(",") if args.rows else None, args.dataset)
+        rows = args.rows.split(",") if args.rows else None
+        if args.command == "run":
+            runner.run(rows, args.dataset)
+        else:
+            print(f"{runner.rediagnose(rows)} cells diagnosed again")
         write_report(runner.results, results_path)
         print(results_path.with_suffix(".md").read_text())
     elif args.command == "readme":

@@ -204,12 +204,15 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
         "slot-mean error (< 1 beats the baseline); 'moves or not' accuracy minus the majority; direction "
         "cosine (these three as the object readout reads them); future positions read linearly from Psi's "
         "predictions, error / slot-mean error (what a readout could read); object positions now read "
-        "linearly from the EMA target's tokens, error / slot-mean error (does the target know the scene?).",
+        "linearly from the EMA target's tokens, error / slot-mean error (does the target know the scene?); "
+        "swap faithfulness: cosine between the changes of the predicted gripper motion and of the gripper "
+        "actions when a frame's future tokens are replaced by another frame's (do the actions follow the "
+        "world model?).",
         "",
         "| row | seeds | future − current | ceiling | future − shuffled | objects − shuffled "
         "| position / slot mean | moves − majority | direction | Psi probe / slot mean "
-        "| target probe / slot mean |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| target probe / slot mean | swap faithfulness |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row, scores in by_row.items():
         if all(s.get("align_cosine") is None and s.get("obj_cosine") is None for s in scores):
@@ -222,7 +225,8 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
             f"| {mean(scores, gap('obj_cosine', 'obj_cosine_shuffled'))} "
             f"| {readout_cells(scores)} "
             f"| {mean(scores, lambda s: s.get('predicted_object_probe_error_ratio'))} "
-            f"| {mean(scores, lambda s: s.get('target_probe_error_ratio'))} |"
+            f"| {mean(scores, lambda s: s.get('target_probe_error_ratio'))} "
+            f"| {mean(scores, lambda s: s.get('faithfulness_swap_cosine'))} |"
         )
     probed = {
         row: [s["token_probe"] for s in scores if s.get("token_probe")] for row, scores in by_row.items()

@@ -52,6 +52,7 @@ WORLD_MODEL_METRICS = (
     "align_target_current_vs_future",
     "obj_cosine",
     "obj_cosine_shuffled",
+    "faithfulness_swap_cosine",
     *READOUT_METRICS,
 )
 OUTCOMES_FILE = "outcomes.jsonl"  # per-episode outcomes the suites' envs append (lerobot_awm.envs.outcomes)
@@ -273,6 +274,27 @@ class ExperimentRunner:
                 }
                 self._save()
         return self.results
+
+    def rediagnose(self, row_names: list[str] | None = None) -> int:
+        """Diagnose again every finished cell with world-model scores (of `row_names`, default all) whose
+        checkpoint is still in the work directory, replacing its scores: for scores diagnose gained after the
+        cell ran. The results file is rewritten after each cell; returns how many were diagnosed."""
+        datasets = {dataset.key: dataset for dataset in self.experiment.datasets}
+        count = 0
+        for key, cell in self.results["cells"].items():
+            if "world_model" not in cell or (row_names is not None and cell["row"] not in row_names):
+                continue
+            row, dataset, budget = self.experiment.row(cell["row"]), datasets[cell["dataset"]], cell["budget"]
+            run_dir = self.run_dir(self._trained(row), dataset, cell["seed"])
+            checkpoint = run_dir / "train" / "checkpoints" / f"{budget:06d}" / "pretrained_model"
+            if not checkpoint.is_dir():
+                self.log(f"== {key}: no checkpoint in {checkpoint.parent.parent}, its scores stay")
+                continue
+            report_path = self.run_dir(row, dataset, cell["seed"]) / f"diagnose_{budget}.json"
+            cell.update(self.world_model(row, dataset, checkpoint, report_path))
+            self._save()
+            count += 1
+        return count
 
     def world_model(self, row: Row, dataset: Dataset, checkpoint: Path, report_path: Path) -> dict:
         """{"world_model": diagnose's scores} for an awm_vla checkpoint with future tokens when the experiment
