@@ -190,17 +190,14 @@ def swap_faithfulness(policy, batch: dict) -> list[float]:
     noise = torch.randn(batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
     steps = cfg.n_action_steps
 
-    def gripper_motion() -> torch.Tensor:  # (B, 3) of the last prediction
-        positions = policy.predicted_positions(policy.last_future_activations)[:, :, 0]  # (B, 2, 3)
-        return positions[:, 1] - positions[:, 0]
-
     own_actions = policy.predict_action_chunk(batch, noise=noise)[:, :steps, :3].sum(1)  # (B, 3)
     own = policy.last_future_activations  # (B, M, D)
-    own_motion = gripper_motion()
+    own_motion = policy.predicted_motion(own)[:, 0]  # (B, 3): the gripper's
     other_actions = policy.predict_action_chunk(
         batch, noise=noise, future_token_offset=own.roll(1, dims=0) - own
     )[:, :steps, :3].sum(1)
-    d_motion, d_actions = gripper_motion() - own_motion, other_actions - own_actions  # (B, 3)
+    other_motion = policy.predicted_motion(policy.last_future_activations)[:, 0]
+    d_motion, d_actions = other_motion - own_motion, other_actions - own_actions  # (B, 3)
     changed = (d_motion.norm(dim=-1) > 1e-6) & (d_actions.norm(dim=-1) > 1e-6)
     return F.cosine_similarity(d_motion, d_actions, dim=-1)[changed].tolist()
 

@@ -71,41 +71,64 @@ class FlowMatchingDiT(nn.Module):
             shared.extend(block.parameters())
         return shared
 
-    def forward(self, state: Tensor, noisy_actions: Tensor, time: Tensor, context: Tensor,
-                future_token_offset: Tensor | None = None) -> DiTOutput:
-        """state: (B, S); noisy_actions: (B, chunk, A); time: (B,); context: (B, Q, D).
+    @property
+    def world_is_separate(self) -> bool:
+        """Whether the future tokens are computed apart from the actions (`action_context="future_tokens"`):
+        then they depend on neither the noise nor the time, and sampling computes them once per chunk."""
+        return self.action_context == "future_tokens"
 
-        `future_token_offset` (1 or B, M, D) is added to the future-token activations after block
-        `alignment_layer`, where the rationale reads them and the later blocks read them from: an intervention
-        on the world model's prediction (lerobot_awm.explain) that leaves the parameters untouched.
-        """
-        batch = state.shape[0]
+    def world(self, state: Tensor, context: Tensor, future_token_offset: Tensor | None = None) -> Tensor:
+        """[state | future tokens] after block `alignment_layer` (B, 1 + M, D), for `world_is_separate`."""
         state_token = self.state_proj(state)  # (B, D)
-        actions = self.action_in(noisy_actions) + self.action_position  # (B, chunk, D)
-        parts = [state_token.unsqueeze(1)]  # (B, 1, D)
-        if self.future_tokens is not None:
-            parts.append(self.future_tokens.expand(batch, -1, -1))  # (B, M, D)
-        # (B, D): the world blocks of "future_tokens" read neither the noise nor the time
-        if self.action_context == "observation":
-            parts.append(actions)
-            conditioning = self.time_embed(time)
-        else:
-            conditioning = torch.zeros_like(state_token)
-        if self.observation_embed is not None:
-            conditioning = conditioning + self.observation_embed(context.mean(dim=1)) + state_token
-        x = torch.cat(parts, dim=1)  # (B, 1 + M [+ chunk], D)
+        x = torch.cat([state_token.unsqueeze(1), self.future_tokens.expand(state.shape[0], -1, -1)], dim=1)
+        no_time = torch.zeros_like(state_token)  # (B, D): world blocks read neither the noise nor the time
+        conditioning = self._conditioning(no_time, state_token, context)
+        return self._to_alignment_layer(x, conditioning, context, future_token_offset)
+
+    def _conditioning(self, time_embedding: Tensor, state_token: Tensor, context: Tensor) -> Tensor:
+        """What the adaptive norms read (B, D): the time embedding, plus the observation where built so."""
+        if self.observation_embed is None:
+            return time_embedding
+        return time_embedding + self.observation_embed(context.mean(dim=1)) + state_token
+
+    def _to_alignment_layer(
+        self, x: Tensor, conditioning: Tensor, context: Tensor, future_token_offset: Tensor | None
+    ) -> Tensor:
+        """Blocks up to `alignment_layer`, then `future_token_offset` added to the future-token part."""
         for block in self.blocks[: self.alignment_layer]:
             x = block(x, conditioning, context)
         if future_token_offset is not None:
             future = x[:, 1 : 1 + self.num_future_tokens] + future_token_offset
             x = torch.cat([x[:, :1], future, x[:, 1 + self.num_future_tokens :]], dim=1)
-        aligned_hidden = x  # (B, 1 + M [+ chunk], D)
-        if self.action_context == "future_tokens":
+        return x
+
+    def forward(self, state: Tensor, noisy_actions: Tensor, time: Tensor, context: Tensor,
+                future_token_offset: Tensor | None = None, world: Tensor | None = None) -> DiTOutput:
+        """state: (B, S); noisy_actions: (B, chunk, A); time: (B,); context: (B, Q, D).
+
+        `future_token_offset` (1 or B, M, D) is added to the future-token activations after block
+        `alignment_layer`, where the rationale reads them and the later blocks read them from: an intervention
+        on the world model's prediction (lerobot_awm.explain) that leaves the parameters untouched.
+        `world`: `self.world(...)` already computed for this observation (offset included), when
+        `world_is_separate`.
+        """
+        state_token = self.state_proj(state)  # (B, D)
+        actions = self.action_in(noisy_actions) + self.action_position  # (B, chunk, D)
+        if self.world_is_separate:
+            aligned_hidden = world if world is not None else self.world(state, context, future_token_offset)
             # (B, M, D): the action blocks' only view of the scene (not the state token's world-block output,
             # which would pass the scene around the future tokens)
             context = aligned_hidden[:, 1:]
-            conditioning = self.time_embed(time) + state_token
+            conditioning = self.time_embed(time) + state_token  # (B, D)
             x = torch.cat([state_token.unsqueeze(1), actions], dim=1)  # (B, 1 + chunk, D)
+        else:
+            parts = [state_token.unsqueeze(1)]  # (B, 1, D)
+            if self.future_tokens is not None:
+                parts.append(self.future_tokens.expand(state.shape[0], -1, -1))  # (B, M, D)
+            x = torch.cat([*parts, actions], dim=1)  # (B, 1 + M + chunk, D)
+            conditioning = self._conditioning(self.time_embed(time), state_token, context)
+            x = self._to_alignment_layer(x, conditioning, context, future_token_offset)
+            aligned_hidden = x
         for block in self.blocks[self.alignment_layer :]:
             x = block(x, conditioning, context)
         velocity = self.action_out(self.out_norm(x[:, -noisy_actions.shape[1]:]))  # (B, chunk, A)

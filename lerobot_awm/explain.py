@@ -47,24 +47,18 @@ def policy_batch(obs: dict, instruction: str, preprocessor) -> dict:
     return preprocessor(batch)
 
 
-def gripper_intervention(
-    policy: AWMVLAPolicy, activations: torch.Tensor, change: torch.Tensor
-) -> torch.Tensor:
-    """The smallest offset of the future-token activations (1, M, D) that changes the readout's predicted
-    gripper displacement (from now to H ahead) by `change` (3,) metres, to first order: the pseudo-inverse of
-    the displacement's Jacobian applied to it."""
-
-    def gripper_motion(future_activations: torch.Tensor) -> torch.Tensor:  # (1, M, D) -> (3,)
-        positions = policy.predicted_positions(future_activations)[0, :, 0]  # (2, 3): now, H ahead
-        return positions[1] - positions[0]
-
+def gripper_intervention_map(policy: AWMVLAPolicy, activations: torch.Tensor) -> torch.Tensor:
+    """(M * D, 3): maps a change (3,) of the readout's predicted gripper displacement (from now to H ahead),
+    in metres, to the smallest offset of the future-token activations (1, M, D) that makes it, to first
+    order: the pseudo-inverse of the displacement's Jacobian."""
     with torch.enable_grad():
-        jacobian = torch.autograd.functional.jacobian(gripper_motion, activations)
+        jacobian = torch.autograd.functional.jacobian(
+            lambda future: policy.predicted_motion(future)[0, 0], activations
+        )  # (3, 1, M, D)
     jacobian = jacobian.flatten(1).double()  # (3, M * D)
     gram = jacobian @ jacobian.T  # (3, 3)
     gram = gram + 1e-9 * gram.trace().clamp(min=1e-12) * torch.eye(3, dtype=gram.dtype)
-    offset = jacobian.T @ torch.linalg.solve(gram, change.double())  # (M * D,)
-    return offset.view_as(activations).to(activations.dtype)
+    return jacobian.T @ torch.linalg.inv(gram)
 
 
 def _intervention_faithfulness(
@@ -85,11 +79,11 @@ def _intervention_faithfulness(
     activations = policy.last_future_activations  # (1, M, D)
     base = policy.last_rationale[0]["objects"][0]
     base_motion = np.subtract(base["position_future"], base["position_now"])
-
+    intervention = gripper_intervention_map(policy, activations)  # (M * D, 3)
     cosines = []
     for _ in range(draws):
         direction = torch.nn.functional.normalize(torch.randn(3, generator=generator), dim=0)
-        offset = gripper_intervention(policy, activations, shift * direction)
+        offset = (intervention @ (shift * direction).double()).view_as(activations).to(activations.dtype)
         actions = policy.predict_action_chunk(batch, noise=noise, future_token_offset=offset)
         gripper = policy.last_rationale[0]["objects"][0]
         d_rationale = np.subtract(gripper["position_future"], gripper["position_now"]) - base_motion

@@ -158,9 +158,14 @@ class AWMVLAModel(nn.Module):
         elif tuple(noise.shape) != shape:
             raise ValueError(f"awm_vla: `noise` has shape {tuple(noise.shape)}; expected {shape}.")
         activations: list[Tensor] = []
+        head = self.action_head
+        # "future_tokens": the world part depends on neither the noise nor the time, so once for every step
+        world = (
+            head.world(observation.state, context, future_token_offset) if head.world_is_separate else None
+        )
 
         def velocity(x_t: Tensor, time: Tensor) -> Tensor:
-            out = self.action_head(observation.state, x_t, time, context, future_token_offset)
+            out = head(observation.state, x_t, time, context, future_token_offset, world=world)
             activations.append(out.future_activations)
             return out.velocity
 

@@ -170,10 +170,11 @@ class AWMVLAPolicy(PreTrainedPolicy):
         """Psi and the readout head: (B, M, D) -> readouts of the current and the future frame's K objects."""
         return self.model.object_alignment.decode(future_activations)
 
-    def predicted_positions(self, future_activations: Tensor) -> Tensor:
-        """The objects' positions the rationale reads (B, 2, K, 3), now and H ahead, differentiable in the
-        future-token activations (B, M, D): for interventions that move a prediction on purpose."""
-        return self.model.object_alignment.positions(future_activations)
+    def predicted_motion(self, future_activations: Tensor) -> Tensor:
+        """Each object's displacement from now to H ahead as the rationale reads it (B, K, 3), differentiable
+        in the future-token activations (B, M, D): for interventions that move a prediction on purpose."""
+        positions = self.model.object_alignment.positions(future_activations)  # (B, 2, K, 3)
+        return positions[:, 1] - positions[:, 0]
 
     # --- checkpoints ---------------------------------------------------------------------------------
 

@@ -43,12 +43,17 @@ def test_keypoint_tokens_reach_the_fuser_but_not_the_camera_grid():
     assert heatmap_grad is not None and heatmap_grad.abs().sum() > 0
 
 
+def _random_modulation(head) -> None:
+    """The zero-initialised modulation would hide every path through the norms at initialisation."""
+    for block in head.blocks:
+        torch.nn.init.normal_(block.modulation[1].weight, std=0.1)
+
+
 def test_observation_conditioning_makes_every_block_depend_on_the_image():
     torch.manual_seed(0)
     policy = tiny_policy(dit_observation_conditioning=True)
     head = policy.model.action_head
-    for block in head.blocks:  # the zero-initialised modulation would hide the path at initialisation
-        torch.nn.init.normal_(block.modulation[1].weight, std=0.1)
+    _random_modulation(head)
     state, noisy = torch.randn(1, 3), torch.randn(1, 4, 2)
     time, context = torch.full((1,), 0.5), torch.randn(1, 8, 32)
     for block in head.blocks:  # cut cross-attention: the context reaches the blocks only through the norms
@@ -59,8 +64,8 @@ def test_observation_conditioning_makes_every_block_depend_on_the_image():
     assert not torch.allclose(outputs[0], outputs[1])
 
     plain = tiny_policy(dit_observation_conditioning=False).model.action_head
+    _random_modulation(plain)
     for block in plain.blocks:
-        torch.nn.init.normal_(block.modulation[1].weight, std=0.1)
         if block.cross:
             block.attn.out_proj.weight.data.zero_()
             block.attn.out_proj.bias.data.zero_()
@@ -111,12 +116,6 @@ def test_zero_inference_noise_samples_deterministically():
     assert not torch.equal(
         stochastic.predict_action_chunk(observation), stochastic.predict_action_chunk(observation)
     )
-
-
-def _random_modulation(head) -> None:
-    """The zero-initialised modulation would hide every path through the norms at initialisation."""
-    for block in head.blocks:
-        torch.nn.init.normal_(block.modulation[1].weight, std=0.1)
 
 
 def test_future_token_context_reads_the_scene_only_through_the_future_tokens():
@@ -184,6 +183,9 @@ def test_future_token_context_needs_future_tokens_and_blocks_after_the_alignment
         tiny_config(action_context="future_tokens", alignment_layer=3)  # block 3 self-attends only
     with pytest.raises(ValueError, match="action_context"):
         tiny_config(
-            action_context="future_tokens", alignment_layer=2, num_future_tokens=0, global_alignment=False,
+            action_context="future_tokens",
+            alignment_layer=2,
+            num_future_tokens=0,
+            global_alignment=False,
             object_alignment=False,
         )

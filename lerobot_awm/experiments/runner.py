@@ -58,6 +58,11 @@ WORLD_MODEL_METRICS = (
 OUTCOMES_FILE = "outcomes.jsonl"  # per-episode outcomes the suites' envs append (lerobot_awm.envs.outcomes)
 
 
+def checkpoint_dir(train_dir: Path, steps: int) -> Path:
+    """Where lerobot-train, run with `--output_dir=train_dir`, saves the model of step `steps`."""
+    return train_dir / "checkpoints" / f"{steps:06d}" / "pretrained_model"
+
+
 def cell_key(row: Row, dataset: Dataset, seed: int, budget: int) -> str:
     return f"{row.name}|{dataset.key}|seed{seed}|{budget}"
 
@@ -239,7 +244,7 @@ class ExperimentRunner:
             train_dir = self.run_dir(trained, dataset, seed) / "train"
             train = self.train(trained, dataset, data_root, seed, train_dir)
             for budget in budgets:
-                checkpoint = train_dir / "checkpoints" / f"{budget:06d}" / "pretrained_model"
+                checkpoint = checkpoint_dir(train_dir, budget)
                 self.log(f"== eval {row.name} {dataset.suite_spec} seed {seed} at {budget} steps")
                 load_before = os.getloadavg()
                 eval_dir = run_dir / f"eval_{budget}"
@@ -285,10 +290,10 @@ class ExperimentRunner:
             if "world_model" not in cell or (row_names is not None and cell["row"] not in row_names):
                 continue
             row, dataset, budget = self.experiment.row(cell["row"]), datasets[cell["dataset"]], cell["budget"]
-            run_dir = self.run_dir(self._trained(row), dataset, cell["seed"])
-            checkpoint = run_dir / "train" / "checkpoints" / f"{budget:06d}" / "pretrained_model"
+            train_dir = self.run_dir(self._trained(row), dataset, cell["seed"]) / "train"
+            checkpoint = checkpoint_dir(train_dir, budget)
             if not checkpoint.is_dir():
-                self.log(f"== {key}: no checkpoint in {checkpoint.parent.parent}, its scores stay")
+                self.log(f"== {key}: no checkpoint of step {budget} in {train_dir}, its scores stay")
                 continue
             report_path = self.run_dir(row, dataset, cell["seed"]) / f"diagnose_{budget}.json"
             cell.update(self.world_model(row, dataset, checkpoint, report_path))
@@ -344,7 +349,7 @@ class ExperimentRunner:
     def encoder_checkpoint(self) -> Path:
         """Where the experiment's pretrained encoder is (see `pretrain_encoder`)."""
         steps = self.experiment.encoder_pretraining.steps
-        return self.pretraining_dir / "train" / "checkpoints" / f"{steps:06d}" / "pretrained_model"
+        return checkpoint_dir(self.pretraining_dir / "train", steps)
 
     def pretrain_encoder(self) -> Path:
         """The experiment's encoder pretraining run, trained on first use; its cost goes in the results."""
