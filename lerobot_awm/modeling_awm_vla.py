@@ -23,21 +23,10 @@ from .configuration_awm_vla import AWMVLAConfig, camera_name
 from .encoder_init import initialise_encoder
 from .inputs import read_observation
 from .model import AWMVLAModel, WorldModelProbe
+from .model_card import INSTALL_NOTE, training_evaluation_section
 from .rationale import RationaleLog, decode_rationales
 
 MODEL_FILE = "model.safetensors"
-
-INSTALL_NOTE = """
-## Using this AWM-VLA checkpoint
-
-This policy type (`awm_vla`) comes from a LeRobot plugin. Install it next to LeRobot 0.6.1, then load it
-with LeRobot's own tools:
-
-```bash
-pip install lerobot_policy_awm_vla  # or: pip install git+<this plugin's repository>
-lerobot-eval --policy.path=<this repo id> --env.type=<env> ...
-```
-"""
 
 
 class AWMVLAPolicy(PreTrainedPolicy):
@@ -210,7 +199,7 @@ class AWMVLAPolicy(PreTrainedPolicy):
         load_verified_state_dict(model, model_file, resolve_safetensors_device(map_location))
         return model
 
-    def generate_model_card(self, *args, **kwargs):
-        card = super().generate_model_card(*args, **kwargs)
-        card.text = card.text + INSTALL_NOTE
+    def generate_model_card(self, *args, cfg=None, **kwargs):
+        card = super().generate_model_card(*args, cfg=cfg, **kwargs)
+        card.text = card.text + INSTALL_NOTE + training_evaluation_section(cfg)
         return card

@@ -13,14 +13,16 @@ os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 
 @dataclass
 class FirstRun:
-    """What a user's first run leaves: a small video dataset, and a 3-step `lerobot-train` on it that pushed
-    to the hub (intercepted, test_hub.py) and logged to an offline wandb run."""
+    """What a user's first run leaves: a small video dataset, and a 3-step `lerobot-train` on it that
+    evaluated in simulation, pushed to the hub (intercepted, test_hub.py) and logged to an offline wandb
+    run."""
 
     dataset: Path  # LeRobotDataset, cameras stored as MP4
     train_dir: Path  # lerobot-train's output_dir
     checkpoint: Path  # train_dir/checkpoints/last/pretrained_model
     uploaded: Path  # what the push would have uploaded
     train_stderr: str
+    outcomes: Path  # the outcomes file of the run's evaluation (--env.outcomes_file)
 
 
 DATASET_REPO_ID = "local/mw_video"
@@ -52,9 +54,13 @@ def first_run(tmp_path_factory) -> FirstRun:
             f"--output_dir={tmp / 'train'}",
             "--steps=3", "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1",
             "--wandb.enable=true", "--wandb.mode=offline", *TINY_POLICY_FLAGS,
+            # An evaluation at the last step (two 5-step episodes), recorded for the model card.
+            "--env.type=awm_metaworld", "--env.task=button-press-topdown", "--env.render_size=48",
+            "--env.episode_length=5", f"--env.outcomes_file={tmp / 'outcomes.jsonl'}", "--env_eval_freq=3",
+            "--eval.n_episodes=2", "--eval.batch_size=2",
         ], cwd=tmp)  # fmt: skip
     finally:
         del os.environ[CAPTURE_ENV]
     train_dir = tmp / "train"
     return FirstRun(dataset, train_dir, train_dir / "checkpoints" / "last" / "pretrained_model",
-                    capture / HUB_REPO_ID, trained.stderr)
+                    capture / HUB_REPO_ID, trained.stderr, tmp / "outcomes.jsonl")

@@ -18,6 +18,8 @@ import pytest
 import torch
 from conftest import DATASET_REPO_ID, HUB_REPO_ID
 
+from lerobot_awm.envs.outcomes import summarize
+
 HERE = str(Path(__file__).resolve())
 CAPTURE_ENV = "AWM_TEST_HUB_CAPTURE"
 PROCESSOR_FILES = {"policy_preprocessor.json", "policy_postprocessor.json"}
@@ -66,6 +68,10 @@ def test_push_uploads_weights_config_processors_train_config_and_a_card(first_ru
     assert "pip install lerobot_policy_awm_vla" in card  # how to install the plugin
     assert DATASET_REPO_ID in card and "awm_vla" in card  # what it was trained on, and as what
     assert "| Training steps | 3 |" in card  # for how long
+    # and how well it did: the last evaluation's episodes, as the outcomes file holds them
+    evaluated = summarize(first_run.outcomes)["button-press-topdown"]
+    assert evaluated["episodes"] == 2
+    assert f"| button-press-topdown | 2 | {100 * evaluated['success']:.1f}% |" in card
     train_config = json.loads((uploaded / "train_config.json").read_text())
     assert train_config["steps"] == 3 and train_config["dataset"]["repo_id"] == DATASET_REPO_ID
 

@@ -7,6 +7,7 @@ a simulator; `create_envs` imports the suite's env module when lerobot-eval buil
 from __future__ import annotations
 
 import functools
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -77,11 +78,13 @@ class AwmSuiteConfig(EnvConfig):
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, Any]]:
+        """Called once per evaluation (lerobot-eval, and each evaluation inside lerobot-train): its envs share
+        one evaluation id in the outcomes file."""
         return make_vector_envs(
             env_class=self.suite.env_class(),
             tasks=self.suite.resolve_tasks(self.task),
             n_envs=n_envs,
-            gym_kwargs=self.gym_kwargs,
+            gym_kwargs={**self.gym_kwargs, "evaluation_id": uuid.uuid4().hex},
             use_async_envs=use_async_envs,
         )
 

@@ -79,6 +79,7 @@ class SuiteEnv(gym.Env, abc.ABC):
         episode_length: int | None = None,  # None: the suite's default
         novel_appearance: bool = False,
         outcomes_file: str | None = None,  # append every finished episode's outcome here (envs/outcomes.py)
+        evaluation_id: str | None = None,  # names the evaluation in those lines (one per create_envs)
         render_mode: str = "rgb_array",
     ) -> None:
         super().__init__()
@@ -95,6 +96,7 @@ class SuiteEnv(gym.Env, abc.ABC):
         )
         self.novel_appearance = bool(novel_appearance)
         self.outcomes_file = outcomes_file
+        self.evaluation_id = evaluation_id
         if render_mode != "rgb_array":
             raise ValueError(f"render_mode: only 'rgb_array' is supported, got {render_mode!r}")
         self.render_mode = render_mode
@@ -133,7 +135,8 @@ class SuiteEnv(gym.Env, abc.ABC):
         if self._done:
             info["final_info"] = {"task": self.task, "is_success": is_success, **self._final_info(is_success)}
             if self.outcomes_file is not None:
-                append_outcome(self.outcomes_file, {**info["final_info"], "sim_seed": self.scene_seed})
+                where = {"sim_seed": self.scene_seed, "evaluation": self.evaluation_id}
+                append_outcome(self.outcomes_file, {**info["final_info"], **where})
         return self._observation(), float(reward), is_success, truncated, info
 
     def render(self) -> np.ndarray:

@@ -7,9 +7,11 @@ the episode went to the goal the instruction did not name); then
     python -m lerobot_awm.envs.outcomes F
 
 prints per task the share of episodes that succeeded, did the other task, or neither. Lines are appended with
-one write each, so the envs of an async vector env (separate processes) can share the file. lerobot-eval runs
-whole batches of `eval.batch_size` episodes and keeps the first `n_episodes`: the file holds every episode
-run, so choose `n_episodes` a multiple of the batch size to count the same episodes.
+one write each, so the envs of an async vector env (separate processes) can share the file. Every line names
+its evaluation (one id per `create_envs`: a lerobot-eval run, or one evaluation inside lerobot-train), and
+what is read back is the file's last evaluation, so a file reused by several runs never mixes them.
+lerobot-eval runs whole batches of `eval.batch_size` episodes and keeps the first `n_episodes`: the file holds
+every episode run, so choose `n_episodes` a multiple of the batch size to count the same episodes.
 """
 
 from __future__ import annotations
@@ -33,15 +35,22 @@ def append_outcome(path: str | os.PathLike, outcome: dict) -> None:
 
 
 def read_other_task(path: str | os.PathLike) -> dict[str, list[int]] | None:
-    """Per task, the 0/1 "did the other task" of each episode in the order they ended; None when the file is
-    absent or its tasks have no other task (ordinary scenes)."""
+    """Per task, the 0/1 "did the other task" of each episode of the last evaluation in the order they ended;
+    None when the file is absent or its tasks have no other task (ordinary scenes)."""
     if not Path(path).exists():
         return None
     per_task: dict[str, list[int]] = defaultdict(list)
-    for outcome in _outcomes(path):
+    for outcome in last_evaluation(path):
         if "did_other_task" in outcome:
             per_task[outcome["task"]].append(int(bool(outcome["did_other_task"])))
     return dict(per_task) or None
+
+
+def last_evaluation(path: str | os.PathLike) -> list[dict]:
+    """The outcomes of the file's last evaluation (lines without an evaluation id count as one)."""
+    outcomes = _outcomes(path)
+    last = outcomes[-1].get("evaluation") if outcomes else None
+    return [outcome for outcome in outcomes if outcome.get("evaluation") == last]
 
 
 def _outcomes(path: str | os.PathLike) -> list[dict]:
@@ -58,21 +67,15 @@ def _outcomes(path: str | os.PathLike) -> list[dict]:
 
 
 def summarize(path: str | os.PathLike) -> dict[str, dict[str, float]]:
-    """{task: {episodes, success, did_other_task, neither}} (shares of that task's episodes)."""
+    """{task: {episodes, success, did_other_task, neither}} (shares of that task's episodes) in the file's
+    last evaluation."""
     counts: dict[str, dict[str, int]] = defaultdict(
         lambda: {"episodes": 0, "success": 0, "did_other_task": 0}
     )
-    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
-        try:
-            outcome = json.loads(line)
-            task, success = outcome["task"], bool(outcome["is_success"])
-        except (json.JSONDecodeError, KeyError, TypeError) as error:
-            raise ValueError(
-                f"{path}, line {number}: expected a JSON outcome with task and is_success"
-            ) from error
-        count = counts[task]
+    for outcome in last_evaluation(path):
+        count = counts[outcome["task"]]
         count["episodes"] += 1
-        count["success"] += success
+        count["success"] += bool(outcome["is_success"])
         count["did_other_task"] += bool(outcome.get("did_other_task", False))
     out = {}
     for task, count in counts.items():
