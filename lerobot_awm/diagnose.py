@@ -28,9 +28,8 @@ activations (last Euler step) are compared with the real frame `future_offset` s
   - faithfulness_swap_cosine (suites whose slot 0 is the gripper that action[:3] moves, i.e. Meta-World): each
     frame's future-token activations at the alignment layer are replaced by another frame's (the previous one
     in the batch); the cosine between the change of the readout's predicted gripper motion and the change of
-    the chunk's summed gripper actions (same noise) says whether the actions go where the world model says.
-    The intervention stays on activations the model produces, unlike `explain`'s small shift along the
-    readout's gradient, which may leave them;
+    the chunk's summed gripper actions (same noise) says whether the actions go where the world model says
+    (faithfulness.py; `explain` measures the same in closed loop);
   - token_probe: the readout scores (positions now and ahead, moves or not, direction) of a linear read of the
     future-token activations themselves, fit on other episodes. It needs no alignment head, so a policy-only
     checkpoint (whose future tokens only the action loss trains) gets it too: the floor that alignment must
@@ -48,6 +47,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from .alignment import target_spread
+from .faithfulness import swap_faithfulness
 from .files import write_json_atomically
 from .metrics import matched_and_shuffled, mean_or_none, position_probe, readout_report, token_probe
 from .objects import OBJECT_VOCABULARY, OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT
@@ -113,7 +113,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
             future_objects["predicted"].append(probe.object_predicted[:, 1].flatten(1).numpy())
             future_objects["target"].append(probe.object_target[:, 1].flatten(1).numpy())
             if bool((batch[OBJECTS_CLASS_ID][:, 0, 0] == GRIPPER_CLASS).all()):
-                swap_cosines += swap_faithfulness(policy, batch)
+                swap_cosines += swap_with_previous_frame(policy, batch)
             predicted_now.append(probe.readout_now["position"].numpy())
             predicted_future.append(probe.readout_future["position"].numpy())
             real_now.append(probe.object_pose[:, 0, :, :3].numpy())
@@ -179,27 +179,13 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
 
 
 @torch.inference_mode()
-def swap_faithfulness(policy, batch: dict) -> list[float]:
-    """Per frame, the cosine between the changes of the predicted gripper motion (readout, now to H ahead) and
-    of the summed gripper actions of the executed chunk when its future-token activations become another
-    frame's; frames whose prediction or actions do not change are left out."""
-    cfg = policy.config
+def swap_with_previous_frame(policy, batch: dict) -> list[float]:
+    """Swap faithfulness (faithfulness.py) of each frame given the previous frame's future tokens."""
     batch_size = batch[OBJECTS_POSE].shape[0]
     if batch_size < 2:
         return []
-    noise = torch.randn(batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
-    steps = cfg.n_action_steps
-
-    own_actions = policy.predict_action_chunk(batch, noise=noise)[:, :steps, :3].sum(1)  # (B, 3)
-    own = policy.last_future_activations  # (B, M, D)
-    own_motion = policy.predicted_motion(own)[:, 0]  # (B, 3): the gripper's
-    other_actions = policy.predict_action_chunk(
-        batch, noise=noise, future_token_offset=own.roll(1, dims=0) - own
-    )[:, :steps, :3].sum(1)
-    other_motion = policy.predicted_motion(policy.last_future_activations)[:, 0]
-    d_motion, d_actions = other_motion - own_motion, other_actions - own_actions  # (B, 3)
-    changed = (d_motion.norm(dim=-1) > 1e-6) & (d_actions.norm(dim=-1) > 1e-6)
-    return F.cosine_similarity(d_motion, d_actions, dim=-1)[changed].tolist()
+    noise = torch.randn(batch_size, policy.config.chunk_size, policy.config.action_feature.shape[0])
+    return swap_faithfulness(policy, batch, noise, lambda own: own.roll(1, dims=0))
 
 
 def annotated_positions(batch: dict) -> tuple[np.ndarray, np.ndarray] | None:

@@ -10,10 +10,10 @@ the objects really reached. Automatic metrics, in place of the paper's human rat
     (next to the accuracy of always giving the more frequent answer);
   - direction cosine: predicted vs real displacement, over objects that really moved;
   - destination error: distance between the predicted and the real position H steps ahead;
-  - faithfulness (Meta-World, whose action[:3] moves the gripper): the future-token activations are moved so
-    that the rationale's predicted gripper motion shifts by a few centimetres in a random direction; the
-    cosine between that shift and the change of the chunk's summed gripper motion says whether the actions
-    follow what the world model predicts;
+  - faithfulness (Meta-World, whose action[:3] moves the gripper): each chunk is sampled again with the
+    future tokens of `--draws` earlier chunks of the run in place of its own (same noise); the cosine between
+    the change of the predicted gripper motion and of the chunk's summed gripper actions says whether the
+    actions follow what the world model predicts (faithfulness.py, the same swap as diagnose's);
   - empty slots named: chunks whose sentence names an object in a slot that the scene leaves empty.
 It writes `metrics.json`, the rationales per episode, and `rationale_<episode>.png`: rollout frames with the
 predicted motion of each moving object drawn as an arrow and the sentence under it.
@@ -33,11 +33,15 @@ from tqdm import tqdm
 
 from .configuration_awm_vla import camera_name
 from .envs.suites import parse_suite_spec
+from .faithfulness import swap_faithfulness
 from .files import write_images_atomically, write_json_atomically
 from .inputs import TASK
 from .metrics import motion_metrics
 from .modeling_awm_vla import AWMVLAPolicy
+from .objects import OBJECT_VOCABULARY
 from .rationale import box_centers, draw_rationale
+
+GRIPPER_CLASS = OBJECT_VOCABULARY.index("gripper")
 
 
 def policy_batch(obs: dict, instruction: str, preprocessor) -> dict:
@@ -47,51 +51,28 @@ def policy_batch(obs: dict, instruction: str, preprocessor) -> dict:
     return preprocessor(batch)
 
 
-def gripper_intervention_map(policy: AWMVLAPolicy, activations: torch.Tensor) -> torch.Tensor:
-    """(M * D, 3): maps a change (3,) of the readout's predicted gripper displacement (from now to H ahead),
-    in metres, to the smallest offset of the future-token activations (1, M, D) that makes it, to first
-    order: the pseudo-inverse of the displacement's Jacobian."""
-    with torch.enable_grad():
-        jacobian = torch.autograd.functional.jacobian(
-            lambda future: policy.predicted_motion(future)[0, 0], activations
-        )  # (3, 1, M, D)
-    jacobian = jacobian.flatten(1).double()  # (3, M * D)
-    gram = jacobian @ jacobian.T  # (3, 3)
-    gram = gram + 1e-9 * gram.trace().clamp(min=1e-12) * torch.eye(3, dtype=gram.dtype)
-    return jacobian.T @ torch.linalg.inv(gram)
-
-
-def _intervention_faithfulness(
-    policy: AWMVLAPolicy, batch: dict, shift: float, draws: int, generator: torch.Generator
+def _swap_with_earlier_chunks(
+    policy: AWMVLAPolicy, batch: dict, earlier: list[torch.Tensor], draws: int, generator: torch.Generator
 ) -> list[float]:
-    """Cosines between an intervention's change of the rationale's gripper motion and of the chunk's summed
-    gripper actions.
-
-    Each draw picks a random direction and adds to the future-token activations at the alignment layer the
-    smallest offset that moves the readout's predicted gripper displacement (now to H ahead) by `shift`
-    metres along it, to first order (the pseudo-inverse of its Jacobian). The actions follow the world model
-    when they then move the way the rationale's prediction moved: a cosine near 1; actions that ignore it
-    give 0.
-    """
+    """Swap faithfulness (faithfulness.py) of this chunk's frame given the future tokens (1, M, D) of up to
+    `draws` earlier chunks of the run, drawn without replacement, as one batch."""
+    picks = torch.randperm(len(earlier), generator=generator)[:draws].tolist()
+    if not picks:
+        return []
     cfg = policy.config
     noise = torch.randn(1, cfg.chunk_size, cfg.action_feature.shape[0], generator=generator)
-    base_actions = policy.predict_action_chunk(batch, noise=noise)[0, : cfg.n_action_steps, :3].sum(0)
-    activations = policy.last_future_activations  # (1, M, D)
-    base = policy.last_rationale[0]["objects"][0]
-    base_motion = np.subtract(base["position_future"], base["position_now"])
-    intervention = gripper_intervention_map(policy, activations)  # (M * D, 3)
-    cosines = []
-    for _ in range(draws):
-        direction = torch.nn.functional.normalize(torch.randn(3, generator=generator), dim=0)
-        offset = (intervention @ (shift * direction).double()).view_as(activations).to(activations.dtype)
-        actions = policy.predict_action_chunk(batch, noise=noise, future_token_offset=offset)
-        gripper = policy.last_rationale[0]["objects"][0]
-        d_rationale = np.subtract(gripper["position_future"], gripper["position_now"]) - base_motion
-        d_action = (actions[0, : cfg.n_action_steps, :3].sum(0) - base_actions).numpy()
-        denominator = np.linalg.norm(d_rationale) * np.linalg.norm(d_action)
-        if denominator > 1e-9:
-            cosines.append(float(d_rationale @ d_action / denominator))
-    return cosines
+    repeated = {key: _repeat(value, len(picks)) for key, value in batch.items()}
+    others = torch.cat([earlier[i] for i in picks])  # (draws, M, D)
+    return swap_faithfulness(policy, repeated, noise.expand(len(picks), -1, -1), lambda own: others)
+
+
+def _repeat(value, times: int):
+    """A batch entry of one frame as `times` identical frames."""
+    if torch.is_tensor(value):
+        return value.expand(times, *value.shape[1:])
+    if isinstance(value, list):
+        return value * times
+    return value
 
 
 def explain(
@@ -100,7 +81,6 @@ def explain(
     episodes: int,
     out: Path,
     episode_length: int | None,
-    gripper_shift: float,
     draws: int,
     seed: int,
 ) -> dict:
@@ -130,6 +110,7 @@ def explain(
         "said": [],
     }
     faithfulness, successes = [], []
+    earlier = []  # the future tokens of every chunk so far, the swaps' replacements
     chunks, named_empty = 0, 0  # chunks, and those whose sentence names a slot the scene leaves empty
     for episode in tqdm(range(episodes), desc="explain", unit="episode"):
         task = tasks[episode % len(tasks)]
@@ -156,8 +137,10 @@ def explain(
                 records.append({"step": step, "rationale": rationale})
                 if cameras:
                     frames.append(obs["pixels"][cameras[0]].copy())
-                if draws:
-                    faithfulness += _intervention_faithfulness(policy, batch, gripper_shift, draws, generator)
+                if draws and int(obs["objects.class_id"][0]) == GRIPPER_CLASS:  # action[:3] moves slot 0
+                    chunk_activations = policy.last_future_activations  # (1, M, D)
+                    faithfulness += _swap_with_earlier_chunks(policy, batch, earlier, draws, generator)
+                    earlier.append(chunk_activations)
             poses.append((obs["objects.pose"][:, :3].copy(), obs["objects.present"].copy()))
             if cameras:
                 boxes.append(obs[f"objects.box.{cameras[0]}"].copy())
@@ -257,13 +240,10 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--episode-length", type=int, default=None)
     parser.add_argument(
-        "--gripper-shift",
-        type=float,
-        default=0.05,
-        help="metres by which each faithfulness intervention moves the predicted gripper motion",
-    )
-    parser.add_argument(
-        "--draws", type=int, default=4, help="interventions per chunk for faithfulness (0: skip)"
+        "--draws",
+        type=int,
+        default=4,
+        help="earlier chunks whose future tokens each chunk is given, for faithfulness (0: skip)",
     )
     parser.add_argument(
         "--seed",
@@ -279,7 +259,6 @@ def main() -> None:
         args.episodes,
         args.out,
         args.episode_length,
-        args.gripper_shift,
         args.draws,
         args.seed,
     )

@@ -232,9 +232,11 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     from lerobot_awm.explain import explain
 
     suite = f"metaworld:{TASKS_RECORDED[0]}"
-    metrics = explain(str(checkpoint), suite, 1, tmp_path / "explain", 6, gripper_shift=0.05, draws=1, seed=0)
+    metrics = explain(str(checkpoint), suite, 1, tmp_path / "explain", 6, draws=1, seed=0)
     assert metrics["chunks"] == 3 and 0 <= metrics["chunks_naming_an_empty_slot"] <= 3  # 6 steps, 2 per chunk
-    assert metrics["faithfulness_draws"] <= 3 and metrics["objects_scored"] > 0
+    # chunks 2 and 3 get the future tokens of an earlier one (none left out once the readout is fit)
+    assert metrics["faithfulness_draws"] <= 2
+    assert metrics["objects_scored"] > 0
     written = sorted(p.name for p in (tmp_path / "explain").iterdir())
     assert written == ["metrics.json", "rationale_000.gif", "rationale_000.png", "rationales_000.json"]
 
