@@ -47,13 +47,11 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from .alignment import target_spread
-from .faithfulness import swap_faithfulness
+from .faithfulness import GRIPPER_CLASS, swap_faithfulness
 from .files import write_json_atomically
 from .metrics import matched_and_shuffled, mean_or_none, position_probe, readout_report, token_probe
-from .objects import OBJECT_VOCABULARY, OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT
+from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT
 from .offline import load_checkpoint, sample_frames
-
-GRIPPER_CLASS = OBJECT_VOCABULARY.index("gripper")  # slot 0 of Meta-World scenes, moved by action[:3]
 
 
 def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, seed: int) -> dict:

@@ -33,15 +33,12 @@ from tqdm import tqdm
 
 from .configuration_awm_vla import camera_name
 from .envs.suites import parse_suite_spec
-from .faithfulness import swap_faithfulness
+from .faithfulness import GRIPPER_CLASS, swap_faithfulness
 from .files import write_images_atomically, write_json_atomically
 from .inputs import TASK
 from .metrics import motion_metrics
 from .modeling_awm_vla import AWMVLAPolicy
-from .objects import OBJECT_VOCABULARY
 from .rationale import box_centers, draw_rationale
-
-GRIPPER_CLASS = OBJECT_VOCABULARY.index("gripper")
 
 
 def policy_batch(obs: dict, instruction: str, preprocessor) -> dict:

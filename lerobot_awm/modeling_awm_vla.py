@@ -160,8 +160,8 @@ class AWMVLAPolicy(PreTrainedPolicy):
         return self.model.object_alignment.decode(future_activations)
 
     def predicted_motion(self, future_activations: Tensor) -> Tensor:
-        """Each object's displacement from now to H ahead as the rationale reads it (B, K, 3), differentiable
-        in the future-token activations (B, M, D): for interventions that move a prediction on purpose."""
+        """Each object's displacement from now to H ahead as the rationale reads it (B, K, 3), from the
+        future-token activations (B, M, D) of any chunk: what the swap test of faithfulness.py compares."""
         positions = self.model.object_alignment.positions(future_activations)  # (B, 2, K, 3)
         return positions[:, 1] - positions[:, 0]
 
