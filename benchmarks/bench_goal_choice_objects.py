@@ -2,10 +2,11 @@
 experts on test scenes, and env speed against the ordinary Meta-World task of the same scene. All numbers
 come from this one run on this machine.
 
-    MUJOCO_GL=egl python benchmarks/bench_goal_choice_objects.py [--episodes 50] [--steps 150]
+    MUJOCO_GL=egl python benchmarks/bench_goal_choice_objects.py [--episodes 50] [--steps 150] [--tasks a,b]
 
 Rows: per task, the expert's success and "did the other task" over `--episodes` test scenes (lerobot-eval's
-seeds 0..N-1 of `seed_split=eval`), with the training instances and with the held-out ones; per scene
+seeds 0..N-1 of `seed_split=eval`), with the training instances and with the held-out ones, and Meta-World's
+own peg policy beside the adapted one (`PegInsertionSidePolicy`); per scene
 family, steps per second of the goal-choice env and of the ordinary one (128 px, one camera, annotations
 on), and their ratio.
 """
@@ -26,10 +27,13 @@ from lerobot_awm.envs.metaworld.expert import MetaWorldExpert
 from lerobot_awm.envs.metaworld.tasks import SUITES
 
 
-def expert_outcomes(task: str, episodes: int, novel_objects: bool) -> tuple[float, float, float]:
-    """(success, did the other task, mean episode length) of the expert over test scenes 0..episodes-1."""
+def expert_outcomes(
+    task: str, episodes: int, novel_objects: bool, policy: str | None = None
+) -> tuple[float, float, float]:
+    """(success, did the other task, mean episode length) of the expert (the task's, or the scripted policy
+    named `policy`) over test scenes 0..episodes-1."""
     env = MetaWorldEnv(task, render_size=64, novel_objects=novel_objects)
-    expert = MetaWorldExpert(env)
+    expert = MetaWorldExpert(env, policy)
     successes, others, lengths = 0, 0, []
     try:
         for seed in range(episodes):
@@ -71,16 +75,26 @@ def main() -> None:
     )
     parser.add_argument("--episodes", type=int, default=50, help="test scenes per task for the experts")
     parser.add_argument("--steps", type=int, default=150, help="random-action steps per speed measurement")
+    parser.add_argument(
+        "--tasks", default=None, help="comma-separated tasks for the expert rows (default: all of them)"
+    )
     args = parser.parse_args()
 
     tasks = SUITES["goal-choice6"]
+    expert_tasks = args.tasks.split(",") if args.tasks else ["push", "pick-place", "peg-insert-side", *tasks]
     print(f"expert on {args.episodes} test scenes per task")
     print(f"{'task':<18} {'objects':<9} {'success':>8} {'other':>8} {'steps':>6}")
-    for task in ["push", "pick-place", *tasks]:
-        for novel in (False, True):
-            success, other, length = expert_outcomes(task, args.episodes, novel)
-            objects = "held-out" if novel else "training"
-            print(f"{task:<18} {objects:<9} {100 * success:>7.0f}% {100 * other:>7.0f}% {length:>6.0f}")
+    rows = [
+        (task, task, novel, None)
+        for task in expert_tasks
+        for novel in (False, True)
+    ]
+    if "peg-insert-side" in expert_tasks:
+        rows.append(("peg, Meta-World's", "peg-insert-side", False, "SawyerPegInsertionSideV3Policy"))
+    for label, task, novel, policy in rows:
+        success, other, length = expert_outcomes(task, args.episodes, novel, policy)
+        objects = "held-out" if novel else "training"
+        print(f"{label:<18} {objects:<9} {100 * success:>7.0f}% {100 * other:>7.0f}% {length:>6.0f}")
 
     print(f"\nenv speed, 128 px, {args.steps} steps (steps/s)")
     print(f"{'family':<12} {'goal-choice':>12} {'ordinary':>9} {'ratio':>6}")

@@ -278,6 +278,17 @@ def test_expert_succeeds_on_two_tasks():
         assert successes >= 9, f"{task}: expert succeeded in {successes}/10"
 
 
+def test_peg_expert_inserts_where_meta_worlds_policy_puts_the_peg_down():
+    """Evaluation scenes 3, 7 and 15, which Meta-World's own peg policy fails (it goes back down to a peg
+    that sags in the hand, or never counts the hand as down at its lowest height): the adapted one inserts."""
+    env = _env("peg-insert-side", render_size=32)
+    try:
+        for seed in (3, 7, 15):
+            assert expert_episode(env, seed)["is_success"], seed
+    finally:
+        env.close()
+
+
 def test_registered_config_is_the_one_lerobot_finds():
     assert EnvConfig.get_choice_class("awm_metaworld") is AwmMetaWorldEnv
     assert AwmMetaWorldEnv().gym_kwargs["seed_split"] == "eval"

@@ -9,8 +9,8 @@ Differences from LeRobot's own `metaworld` env, and why:
   goal): class ids, poses, and boxes from a segmentation render;
 - seeds are mapped into disjoint simulator-seed ranges for recording ("train") and evaluation ("eval");
 - an optional novel appearance recolours the objects and the table with flat colours never used in training;
-- the puck of reach, push and pick-place takes one of several instances per scene, and `novel_objects` draws
-  among instances never used in training (`object_instances.py`);
+- the puck of reach, push and pick-place and the peg of peg-insert-side take one of several instances per
+  scene, and `novel_objects` draws among instances never used in training (`object_instances.py`);
 - goal-choice tasks (`push-blue`, ...) draw a second goal marker, so that only the instruction names the goal
   (`goal_choice.py`); their episodes report `did_other_task` in `final_info`.
 """
@@ -68,7 +68,7 @@ class MetaWorldEnv(SuiteEnv):
     def __init__(self, task: str, *, novel_objects: bool = False, **kwargs: Any) -> None:
         super().__init__(task, **kwargs)
         self.novel_objects = bool(novel_objects)
-        self.object_instance: object_instances.ObjectInstance | None = None  # the scene's puck, from reset
+        self.object_instance: object_instances.ObjectInstance | None = None  # the puck or peg, from reset
         self.action_space = spaces.Box(-1.0, 1.0, shape=(SUITE.action_dim,), dtype=np.float32)
         # Built on first reset: a vector env builds all its tasks' envs up front but runs one task at a time.
         self._sim = None
@@ -131,16 +131,19 @@ class MetaWorldEnv(SuiteEnv):
         self._novel_object_geoms = [np.flatnonzero(visible & (self._geom_slot == k)) for k in (1, 2)]
         table = subtree_geoms(model, model.body("tablelink").id)
         self._novel_table_geoms = table[visible[table]]
-        takes_instances = spec.env_name in object_instances.INSTANCE_ENVS
-        self._instance_setter = object_instances.InstanceSetter(model) if takes_instances else None
+        instances = object_instances.INSTANCE_SETS.get(spec.env_name)
+        self._instance_setter = None
+        if instances is not None:
+            self._instance_setter = object_instances.InstanceSetter(model, instances)
         self._sim = sim
 
     def _reset_scene(self, rng: np.random.Generator) -> None:
         self._ensure_sim()
         if self._instance_setter is not None:
-            self.object_instance = object_instances.choose(self.scene_seed, self.novel_objects)
+            instances = self._instance_setter.instance_set
+            self.object_instance = instances.choose(self.scene_seed, self.novel_objects)
             self._instance_setter.apply(self.object_instance)
-            object_instances.settle_before_reset(self._sim)
+            self._instance_setter.settle_before_reset(self._sim)
         if self.novel_appearance:
             model = self._sim.model
             first, second = NOVEL_OBJECT_COLOURS[rng.choice(len(NOVEL_OBJECT_COLOURS), size=2, replace=False)]
@@ -150,7 +153,7 @@ class MetaWorldEnv(SuiteEnv):
         self._sim.seed(self.scene_seed)
         self._raw, _ = self._sim.reset()
         if self.object_instance is not None:
-            object_instances.place_on_table(self._sim, self.object_instance, self._raw)
+            self._instance_setter.place_on_table(self._sim, self.object_instance, self._raw)
         if self._choice is not None:
             self._other_goal = goal_choice.place_markers(
                 self._sim, self._choice, self.scene_seed, self.spec_task.goal_choice

@@ -24,7 +24,7 @@ GOAL_COLOURS: dict[str, tuple[float, float, float, float]] = {
 @dataclass(frozen=True, kw_only=True)
 class MetaWorldTask(SuiteTask):
     env_name: str  # Meta-World v3 env name
-    expert: str  # class name in metaworld.policies
+    expert: str  # class name in lerobot_awm.envs.metaworld.expert or metaworld.policies
     objects: tuple[tuple[str, str] | None, tuple[str, str] | None]  # (class, root body) of object slots 1, 2
     second_object_site: str | None  # site giving the second object's position (its body origin is off-centre)
     goal_site: str | None  # site drawn as the goal marker; None: no marker is drawn
