@@ -7,6 +7,7 @@ setting.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -21,6 +22,7 @@ from lerobot_awm.experiments.runner import ExperimentRunner, cli_environment, da
 from lerobot_awm.experiments.spec import load_experiment
 from lerobot_awm.experiments.stats import paired_difference, summarize
 
+REPO = Path(__file__).resolve().parent.parent
 SPEC = {
     "name": "tiny",
     "rows": [
@@ -173,6 +175,7 @@ def runner(tmp_path: Path, execute, **changes) -> ExperimentRunner:
         ),
         ({"rows": [{"name": "a", "policy": "act", "eval_flags": ["x=1"]}]}, "rows[0].eval_flags"),
         ({"diagnose_episodes": -1}, "diagnose_episodes"),
+        ({"device": "gpu"}, "device"),
         ({"colour": "blue"}, "<keys>"),
         (
             {"rows": [{**ENCODER_ROWS[1], "name": "a"}]},
@@ -209,6 +212,36 @@ def test_commands_use_the_same_data_steps_and_scenes_for_every_row(tmp_path):
             "--env.task=reach,push",
             "--env.instruction_split=heldout",
         } <= set(command)
+
+
+def test_a_cuda_experiment_trains_and_evaluates_on_cuda_and_names_the_card(tmp_path, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "get_device_name", lambda index=0: "NVIDIA Test Card")
+    fake = FakeCLIs()
+    runner(tmp_path, fake, device="cuda", seeds=[0]).run()
+    policy_calls = [c for c in fake.calls if c[0].endswith(("lerobot-train", "lerobot-eval"))]
+    assert policy_calls and all("--policy.device=cuda" in c for c in policy_calls)
+    cells = json.loads((tmp_path / "results" / "tiny.json").read_text())["cells"]
+    assert {cell["machine"]["gpu"] for cell in cells.values()} == {"NVIDIA Test Card"}
+
+
+def test_a_cuda_experiment_without_a_gpu_stops_before_any_cli_call(tmp_path, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    fake = FakeCLIs()
+    with pytest.raises(RuntimeError, match=r"`device` = 'cuda'"):
+        runner(tmp_path, fake, device="cuda").run()
+    assert fake.calls == []
+
+
+def test_the_gpu_preset_is_a_valid_cuda_experiment_of_the_full_and_policy_only_rows():
+    experiment = load_experiment(REPO / "benchmarks" / "experiments" / "gpu_preset.json")
+    assert experiment.device == "cuda"
+    assert [row.name for row in experiment.rows] == ["awm_vla", "awm_vla_policy_only"]
+    assert all("--config_path=configs/gpu.json" in row.flags for row in experiment.rows)
 
 
 def test_an_inference_setting_row_evaluates_the_checkpoints_of_the_row_it_names(tmp_path):
@@ -584,3 +617,16 @@ def test_runner_end_to_end_with_the_real_clis(tmp_path):
     assert len(results["cells"]) == 2
     assert all(len(cell["successes"]["reach"]) == 2 for cell in results["cells"].values())
     assert (tmp_path / "results" / "e2e.md").is_file() and (tmp_path / "results" / "e2e.png").is_file()
+
+
+@pytest.mark.slow
+def test_the_gpu_preset_script_runs_its_pipeline_tiny_on_the_cpu(tmp_path):
+    """benchmarks/gpu_preset.py --tiny: the preset's rows with its config file recorded, trained, scored."""
+    spec = importlib.util.spec_from_file_location("gpu_preset", REPO / "benchmarks" / "gpu_preset.py")
+    gpu_preset = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gpu_preset)
+    results = gpu_preset.main(["--tiny", "--results-dir", str(tmp_path / "out"), "--work-dir", str(tmp_path)])
+    assert results["experiment"]["device"] == "cpu"
+    assert {cell["row"] for cell in results["cells"].values()} == {"awm_vla", "awm_vla_policy_only"}
+    assert all(len(cell["successes"]["reach"]) == 1 for cell in results["cells"].values())
+    assert (tmp_path / "out" / "gpu_preset_tiny.md").is_file()

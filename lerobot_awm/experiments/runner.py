@@ -71,13 +71,31 @@ def _slug(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
 
 
-def machine() -> dict:
-    return {
+def machine(device: str = "cpu") -> dict:
+    """The machine a cell ran on; with `device="cuda"`, the card too."""
+    info = {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
     }
+    if device == "cuda":
+        import torch
+
+        info["gpu"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def require_device(device: str) -> None:
+    """Stop before recording or training anything when the experiment's device is not on this machine."""
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise RuntimeError(
+                "experiment: `device` = 'cuda', but this machine has no CUDA GPU that torch can use "
+                "(torch.cuda.is_available() is False); run it on a GPU machine or set \"device\": \"cpu\"."
+            )
 
 
 def _commit() -> str:
@@ -231,6 +249,8 @@ class ExperimentRunner:
 
     def run(self, row_names: list[str] | None = None, suite_specs: list[str] | None = None) -> dict:
         todo = self.pending(row_names, suite_specs)
+        if todo:
+            require_device(self.experiment.device)
         self.log(
             f"{self.experiment.name}: {sum(len(b) for *_, b in todo)} cells to run "
             f"({len(self.results['cells'])} already in {self.results_path})"
@@ -275,7 +295,7 @@ class ExperimentRunner:
                     "eval_s": eval_s,
                     "load_avg_1min": [train["load_avg_1min"], load_before[0], os.getloadavg()[0]],
                     "commit": _commit(),
-                    "machine": machine(),
+                    "machine": machine(self.experiment.device),
                 }
                 self._save()
         return self.results
@@ -359,7 +379,8 @@ class ExperimentRunner:
         train_dir = self.pretraining_dir / "train"
         record = self.train(row, spec.dataset, data_root, spec.seed, train_dir, spec.steps, spec.steps)
         if "pretrained_encoder" not in self.results:
-            self.results["pretrained_encoder"] = {**record, "commit": _commit(), "machine": machine()}
+            where = machine(self.experiment.device)
+            self.results["pretrained_encoder"] = {**record, "commit": _commit(), "machine": where}
             self._save()
         return self.encoder_checkpoint
 
@@ -452,7 +473,7 @@ class ExperimentRunner:
             str(self.bin_dir / "lerobot-train"),
             f"--policy.type={row.policy}",
             *flags,
-            "--policy.device=cpu",
+            f"--policy.device={e.device}",
             "--policy.push_to_hub=false",
             f"--dataset.repo_id=local/{_slug(dataset.key)}",
             f"--dataset.root={data_root}",
@@ -479,7 +500,7 @@ class ExperimentRunner:
         command = [
             str(self.bin_dir / "lerobot-eval"),
             f"--policy.path={checkpoint}",
-            "--policy.device=cpu",
+            f"--policy.device={e.device}",
             f"--env.type={ENV_TYPES[suite]}",
             f"--env.instruction_split={e.instruction_split}",
             f"--env.render_size={dataset.render_size}",

@@ -14,6 +14,7 @@ from functools import reduce
 from pathlib import Path
 
 SCENE_SPLITS = {"test": "eval", "validation": "validation"}  # experiment word -> suites' seed_split
+DEVICES = ("cpu", "cuda")
 FIRST_SCENE_SEED = (
     1000  # lerobot-eval's default --seed: the test table uses the scenes every user evaluates on
 )
@@ -103,6 +104,7 @@ class Experiment:
     scenes: str = "test"  # "test" (reported results) or "validation" (choosing settings)
     instruction_split: str = "heldout"
     num_workers: int = 2
+    device: str = "cpu"  # where lerobot-train and lerobot-eval run the policies: "cpu" or "cuda"
     # Held-out expert episodes per task on which `lerobot_awm.diagnose` scores the world model of every
     # awm_vla checkpoint with alignment, next to its success (0: not scored).
     diagnose_episodes: int = 0
@@ -280,6 +282,7 @@ def load_experiment(path: str | Path) -> Experiment:
     for key in ("batch_size", "eval_episodes"):
         value = getattr(experiment, key)
         _require(isinstance(value, int) and value >= 1, key, "a positive integer", value)
+    _require(experiment.device in DEVICES, "device", f"one of {DEVICES}", experiment.device)
     value = experiment.diagnose_episodes
     _require(isinstance(value, int) and value >= 0, "diagnose_episodes", "a non-negative integer", value)
     _check_pretraining(experiment)
