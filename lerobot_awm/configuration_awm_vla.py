@@ -19,7 +19,7 @@ VISION_BACKBONES = ("cnn", "pretrained")
 OBJECT_TARGET_SOURCES = ("state", "pixels")
 FUTURE_PADDING_MODES = ("mask", "last_frame")
 GLOBAL_TARGETS = ("vl_tokens", "camera_tokens")
-ACTION_CONTEXTS = ("observation", "future_tokens")
+ACTION_CONTEXTS = ("observation", "future_tokens", "future_sequence")
 MGDA_NORMALIZATIONS = ("none", "l2", "loss", "loss+")
 
 
@@ -77,7 +77,9 @@ class AWMVLAConfig(PreTrainedConfig):
             alignment_layer compute the future tokens from the vision-language tokens, and the blocks after it
             compute the actions from the state and those future tokens only, so the actions follow what the
             world model predicts and the rationale describes (needs future tokens and blocks after
-            alignment_layer).
+            alignment_layer). "future_sequence": the same world part, and the action blocks run on
+            [state | future tokens | actions], so that every one of them reads the future tokens by
+            self-attention besides the cross-attention blocks' read.
         dropout (float): Dropout in attention and MLP layers.
         image_shift (int): Random-shift augmentation in training: frames padded by this many border pixels
             and cropped back at a random offset, per image (DrQ); 0 = off. Never applied at inference.
@@ -174,7 +176,7 @@ class AWMVLAConfig(PreTrainedConfig):
     num_future_tokens: int = 32  # Learnable future tokens M in the DiT sequence (0: none, policy-only)
     alignment_layer: int = 6  # Future-token activations are read after this many DiT blocks
     dit_observation_conditioning: bool = True  # DiT norms read pooled VL tokens and state besides the time
-    action_context: str = "observation"  # Actions read "observation" (VL tokens) or only "future_tokens"
+    action_context: str = "observation"  # Actions read "observation" (VL tokens) or only the future tokens
     dropout: float = 0.0  # Dropout in attention and MLP layers
     image_shift: int = 0  # Training-only random shift of frames by up to this many pixels (DrQ); 0 = off
 
@@ -292,11 +294,18 @@ class AWMVLAConfig(PreTrainedConfig):
         )
         require(
             self.action_context == "observation"
-            or (self.num_future_tokens >= 1 and self.cross_attention_after_alignment_layer),
+            or (self.num_future_tokens >= 1 and self.alignment_layer < self.dit_layers),
             "action_context",
-            '"observation" unless num_future_tokens >= 1 and a cross-attention block (an even one, from 0) '
+            f'"observation" unless num_future_tokens >= 1 and blocks follow alignment_layer='
+            f"{self.alignment_layer} among dit_layers={self.dit_layers} (the others compute the actions "
+            "there, from the future tokens)",
+        )
+        require(
+            self.action_context != "future_tokens" or self.cross_attention_after_alignment_layer,
+            "action_context",
+            '"observation" or "future_sequence" unless a cross-attention block (an even one, from 0) '
             f"follows alignment_layer={self.alignment_layer} among dit_layers={self.dit_layers} "
-            '("future_tokens" computes the actions in those blocks, which read the future tokens)',
+            '("future_tokens" reads the future tokens only by cross-attention)',
         )
         require(self.vision_keypoints >= 0, "vision_keypoints", "a non-negative number of keypoints")
         require(

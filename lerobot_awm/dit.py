@@ -30,7 +30,9 @@ class FlowMatchingDiT(nn.Module):
     noise or the time), and the blocks after it run on [state | noised action chunk], conditioned on the time
     and the state, with their cross-attention reading the future tokens at the alignment layer instead of the
     vision-language tokens. Whatever the actions know of the scene then passes through the activations
-    that the alignment losses shape and the rationale reads.
+    that the alignment losses shape and the rationale reads. `action_context="future_sequence"` keeps that
+    world part and runs the action blocks on [state | future tokens | noised action chunk]: each of them
+    then reads the future tokens by self-attention, not only the cross-attention blocks among them.
     """
 
     def __init__(self, *, state_dim: int, action_dim: int, chunk_size: int, num_future_tokens: int, dim: int,
@@ -73,9 +75,10 @@ class FlowMatchingDiT(nn.Module):
 
     @property
     def world_is_separate(self) -> bool:
-        """Whether the future tokens are computed apart from the actions (`action_context="future_tokens"`):
-        then they depend on neither the noise nor the time, and sampling computes them once per chunk."""
-        return self.action_context == "future_tokens"
+        """Whether the future tokens are computed apart from the actions (every `action_context` but
+        "observation"): then they depend on neither the noise nor the time, and sampling computes them once
+        per chunk."""
+        return self.action_context != "observation"
 
     def world(self, state: Tensor, context: Tensor, future_token_offset: Tensor | None = None) -> Tensor:
         """[state | future tokens] after block `alignment_layer` (B, 1 + M, D), for `world_is_separate`."""
@@ -121,6 +124,8 @@ class FlowMatchingDiT(nn.Module):
             context = aligned_hidden[:, 1:]
             conditioning = self.time_embed(time) + state_token  # (B, D)
             x = torch.cat([state_token.unsqueeze(1), actions], dim=1)  # (B, 1 + chunk, D)
+            if self.action_context == "future_sequence":
+                x = torch.cat([x[:, :1], context, x[:, 1:]], dim=1)  # (B, 1 + M + chunk, D)
         else:
             parts = [state_token.unsqueeze(1)]  # (B, 1, D)
             if self.future_tokens is not None:

@@ -159,7 +159,7 @@ class AWMVLAModel(nn.Module):
             raise ValueError(f"awm_vla: `noise` has shape {tuple(noise.shape)}; expected {shape}.")
         activations: list[Tensor] = []
         head = self.action_head
-        # "future_tokens": the world part depends on neither the noise nor the time, so once for every step
+        # A separate world part depends on neither the noise nor the time: once for every step
         world = (
             head.world(observation.state, context, future_token_offset) if head.world_is_separate else None
         )

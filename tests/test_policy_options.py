@@ -118,9 +118,10 @@ def test_zero_inference_noise_samples_deterministically():
     )
 
 
-def test_future_token_context_reads_the_scene_only_through_the_future_tokens():
+@pytest.mark.parametrize("context", ["future_tokens", "future_sequence"])
+def test_future_token_context_reads_the_scene_only_through_the_future_tokens(context):
     torch.manual_seed(0)
-    head = tiny_policy(action_context="future_tokens", alignment_layer=2).model.action_head
+    head = tiny_policy(action_context=context, alignment_layer=2).model.action_head
     _random_modulation(head)
     state, noisy, time = torch.randn(1, 3), torch.randn(1, 4, 2), torch.full((1,), 0.5)
     first, second = torch.randn(1, 8, 32), torch.randn(1, 8, 32)
@@ -142,9 +143,10 @@ def test_future_token_context_reads_the_scene_only_through_the_future_tokens():
     assert not torch.allclose(moved.velocity, seen.velocity)
 
 
-def test_future_token_context_world_blocks_ignore_the_noise_and_time():
+@pytest.mark.parametrize("context", ["future_tokens", "future_sequence"])
+def test_future_token_context_world_blocks_ignore_the_noise_and_time(context):
     torch.manual_seed(0)
-    head = tiny_policy(action_context="future_tokens", alignment_layer=2).model.action_head
+    head = tiny_policy(action_context=context, alignment_layer=2).model.action_head
     _random_modulation(head)
     state, context = torch.randn(2, 3), torch.randn(2, 8, 32)
     outputs = [head(state, torch.randn(2, 4, 2), torch.rand(2), context) for _ in range(2)]
@@ -155,8 +157,9 @@ def test_future_token_context_world_blocks_ignore_the_noise_and_time():
     assert all(id(p) not in shared for p in head.blocks[-1].parameters())
 
 
-def test_future_token_context_trains_with_mgda_and_round_trips(tmp_path):
-    policy = tiny_policy(action_context="future_tokens", alignment_layer=2, loss_weighting="mgda_ub")
+@pytest.mark.parametrize("context", ["future_tokens", "future_sequence"])
+def test_future_token_context_trains_with_mgda_and_round_trips(tmp_path, context):
+    policy = tiny_policy(action_context=context, alignment_layer=2, loss_weighting="mgda_ub")
     policy.train()
     loss, info = policy.forward(training_batch(policy.config))
     loss.backward()
@@ -167,7 +170,7 @@ def test_future_token_context_trains_with_mgda_and_round_trips(tmp_path):
     noise = torch.randn(2, policy.config.chunk_size, 2)
     policy.save_pretrained(tmp_path)
     loaded = type(policy).from_pretrained(tmp_path).eval()
-    assert loaded.config.action_context == "future_tokens"
+    assert loaded.config.action_context == context
     torch.testing.assert_close(
         policy.predict_action_chunk(observation, noise=noise),
         loaded.predict_action_chunk(observation, noise=noise),
@@ -181,6 +184,9 @@ def test_future_token_context_needs_future_tokens_and_blocks_after_the_alignment
         tiny_config(action_context="future_tokens", alignment_layer=4)  # dit_layers=4: no action blocks
     with pytest.raises(ValueError, match="action_context"):
         tiny_config(action_context="future_tokens", alignment_layer=3)  # block 3 self-attends only
+    assert tiny_config(action_context="future_sequence", alignment_layer=3).alignment_layer == 3  # it reads
+    with pytest.raises(ValueError, match="action_context"):
+        tiny_config(action_context="future_sequence", alignment_layer=4)
     with pytest.raises(ValueError, match="action_context"):
         tiny_config(
             action_context="future_tokens",
