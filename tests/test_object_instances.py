@@ -118,36 +118,49 @@ def test_the_same_scene_with_novel_objects_changes_only_the_object(task):
         novel.close()
 
 
+@pytest.fixture(scope="module")
+def paired_envs():
+    """Per task, a 128 px two-camera env with training and one with held-out instances, built once."""
+    built: dict[str, list[MetaWorldEnv]] = {}
+
+    def get(task: str) -> list[MetaWorldEnv]:
+        if task not in built:
+            kwargs = {"render_size": 128, "cameras": "front,top"}
+            built[task] = [MetaWorldEnv(task, **kwargs, novel_objects=f) for f in (False, True)]
+        return built[task]
+
+    yield get
+    for envs in built.values():
+        for env in envs:
+            env.close()
+
+
 @pytest.mark.parametrize(("task", "instance"), INSTANCES, ids=INSTANCE_IDS)
-def test_every_instance_rests_on_the_table_inside_its_box(task, instance):
+def test_every_instance_rests_on_the_table_inside_its_box(task, instance, paired_envs):
     """The same scene with a training and a held-out instance: every pixel that differs lies in the two
     objects' boxes (or the goal marker's where it is in view: push sets the goal's height to the object's
     centre), and each object box holds changed pixels; then the object stays at rest on the table."""
     seed = _seed_showing(SCENES[task], instance.name, "eval", instance.heldout)
-    envs = [MetaWorldEnv(task, render_size=128, cameras="front,top", novel_objects=f) for f in (False, True)]
-    try:
-        observations = [env.reset(seed=seed)[0] for env in envs]
-        assert instance in (envs[0].object_instance, envs[1].object_instance)
-        for camera in ("front", "top"):
-            images = [obs["pixels"][camera].astype(int) for obs in observations]
-            changed = np.abs(images[0] - images[1]).max(-1) > 30  # (S, S)
-            inside = np.zeros_like(changed)
-            for obs in observations:
-                for slot in (1, 3):  # the object, the goal (inside the peg's hole: out of view)
-                    box = obs[f"objects.box.{camera}"][slot] * changed.shape[0]
-                    x0, y0, x1, y1 = np.round(box).astype(int)
-                    if slot == 1:
-                        assert x1 > x0 and y1 > y0 and changed[y0:y1, x0:x1].any(), camera
-                    inside[max(y0 - 1, 0) : y1 + 1, max(x0 - 1, 0) : x1 + 1] = True
-            assert not (changed & ~inside).any(), camera
-        env = envs[int(instance.heldout)]
-        for _ in range(15):  # the hand stays up; the object must neither sink nor jump
-            obs, *_ = env.step(np.zeros(4, dtype=np.float32))
-        rest = _resting_pose_height(SCENES[task], instance)
-        assert obs["objects.pose"][1, 2] == pytest.approx(rest, abs=2e-3)
-    finally:
-        for env in envs:
-            env.close()
+    envs = paired_envs(task)
+    observations = [env.reset(seed=seed)[0] for env in envs]
+    assert instance in (envs[0].object_instance, envs[1].object_instance)
+    for camera in ("front", "top"):
+        images = [obs["pixels"][camera].astype(int) for obs in observations]
+        changed = np.abs(images[0] - images[1]).max(-1) > 30  # (S, S)
+        inside = np.zeros_like(changed)
+        for obs in observations:
+            for slot in (1, 3):  # the object, the goal (inside the peg's hole: out of view)
+                box = obs[f"objects.box.{camera}"][slot] * changed.shape[0]
+                x0, y0, x1, y1 = np.round(box).astype(int)
+                if slot == 1:
+                    assert x1 > x0 and y1 > y0 and changed[y0:y1, x0:x1].any(), camera
+                inside[max(y0 - 1, 0) : y1 + 1, max(x0 - 1, 0) : x1 + 1] = True
+        assert not (changed & ~inside).any(), camera
+    env = envs[int(instance.heldout)]
+    for _ in range(15):  # the hand stays up; the object must neither sink nor jump
+        obs, *_ = env.step(np.zeros(4, dtype=np.float32))
+    rest = _resting_pose_height(SCENES[task], instance)
+    assert obs["objects.pose"][1, 2] == pytest.approx(rest, abs=2e-3)
 
 
 @pytest.mark.parametrize("task", ["push", "pick-place", "peg-insert-side"])
