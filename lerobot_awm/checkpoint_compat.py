@@ -93,6 +93,7 @@ ADDED_FIELDS: dict[str, str] = {
     "encoder_init_path": "None: encoders start from their own initialisation, as before; read only when a "
                          "policy is built fresh, never on load",
     "action_context": '"observation": the actions cross-attend to the vision-language tokens, as before',
+    "weight_average_decay": "0.0: inference reads the trained weights, as before (no averaged copy)",
 }
 
 # Added field whose default is not what files without it meant -> the value such files get. Every new

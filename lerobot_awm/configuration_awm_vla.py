@@ -126,6 +126,9 @@ class AWMVLAConfig(PreTrainedConfig):
             moves.
         ema_decay (float): Rate of the target encoder's EMA (target <- decay * target + (1 - decay) * online);
             1.0 keeps the target frozen at its initialisation.
+        weight_average_decay (float): Decay of an exponential moving average of the encoder's and the DiT's
+            weights that inference reads instead of the trained ones (Diffusion Policy evaluates such an
+            average); its decay warms up as (1 + n) / (10 + n) over the first n updates. 0 keeps no average.
         encoder_init_path (str | None): Directory of an awm_vla checkpoint (pretrained_model) whose
             vision-language encoder initialises this policy's encoder and EMA target before training, the
             paper's pretrained embedding (see encoder_init.py; the README shows how to train one). Read
@@ -204,6 +207,7 @@ class AWMVLAConfig(PreTrainedConfig):
     rationale_dir: str | None = None  # Write episodes' rationales here as JSON (e.g. next to eval_info.json)
     rationale_move_threshold: float = 0.02  # Predicted displacement (m) above which an object "moves"
     ema_decay: float = 0.995  # Target-encoder EMA rate; 1.0 = frozen target
+    weight_average_decay: float = 0.0  # EMA of encoder and DiT weights that inference reads; 0 = none
     encoder_init_path: str | None = None  # awm_vla checkpoint whose encoder starts this one and the target
 
     # Optimizer / scheduler presets
@@ -344,6 +348,7 @@ class AWMVLAConfig(PreTrainedConfig):
         require(self.object_alignment_weight >= 0, "object_alignment_weight", "non-negative")
         require(self.rationale_move_threshold > 0, "rationale_move_threshold", "positive (metres)")
         require(0.0 <= self.ema_decay <= 1.0, "ema_decay", "in [0, 1]")
+        require(0.0 <= self.weight_average_decay < 1.0, "weight_average_decay", "in [0, 1) (0: no average)")
 
     # --- LeRobot hooks -------------------------------------------------------------------------------
 

@@ -33,6 +33,7 @@ from .objectives import (
 )
 from .vision import MultiCameraEncoder
 from .vl_encoder import VisionLanguageEncoder
+from .weight_average import WeightAverage
 
 
 class ActionSample(NamedTuple):
@@ -124,6 +125,11 @@ class AWMVLAModel(nn.Module):
             if config.object_alignment
             else None
         )
+        self.weight_average = (
+            WeightAverage(self.vl_encoder, self.action_head, config.weight_average_decay)
+            if config.weight_average_decay
+            else None
+        )
         self.loss_weighting = LossWeighting(
             config.loss_weighting,
             config.mgda_normalization,
@@ -136,10 +142,18 @@ class AWMVLAModel(nn.Module):
         return [*self.vl_encoder.parameters(), *self.action_head.shared_parameters()]
 
     @torch.no_grad()
-    def update_target(self) -> None:
-        """One EMA step of the target encoder towards the online encoder."""
+    def update_averages(self) -> None:
+        """After an optimizer step: one EMA step of the target encoder and of the inference weights."""
         if self.target_encoder is not None:
             ema_update(self.target_encoder, self.vl_encoder, self.config.ema_decay)
+        if self.weight_average is not None:
+            self.weight_average.update(self.vl_encoder, self.action_head)
+
+    def inference_modules(self) -> tuple[VisionLanguageEncoder, FlowMatchingDiT]:
+        """The encoder and DiT that sample actions: the averaged ones where kept, except in training mode."""
+        if self.weight_average is not None and not self.training:
+            return self.weight_average.vl_encoder, self.weight_average.action_head
+        return self.vl_encoder, self.action_head
 
     def _language(self, observation: Observation) -> tuple[Tensor, Tensor]:
         return self.instructions(observation.instructions, self.action_head.action_position.device)
@@ -150,7 +164,8 @@ class AWMVLAModel(nn.Module):
         """An action chunk by `num_inference_steps` Euler steps from `noise`, with what produced it. Reads the
         current frame only; the target encoder never runs."""
         cfg = self.config
-        context = self.vl_encoder(observation.current.images, *self._language(observation))  # (B, Q, D)
+        encoder, head = self.inference_modules()
+        context = encoder(observation.current.images, *self._language(observation))  # (B, Q, D)
         device = observation.state.device
         shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
         if noise is None:
@@ -158,7 +173,6 @@ class AWMVLAModel(nn.Module):
         elif tuple(noise.shape) != shape:
             raise ValueError(f"awm_vla: `noise` has shape {tuple(noise.shape)}; expected {shape}.")
         activations: list[Tensor] = []
-        head = self.action_head
         # A separate world part depends on neither the noise nor the time: once for every step
         world = (
             head.world(observation.state, context, future_token_offset) if head.world_is_separate else None

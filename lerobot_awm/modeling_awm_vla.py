@@ -34,8 +34,11 @@ class AWMVLAPolicy(PreTrainedPolicy):
     name = "awm_vla"
     # FSDP wrap units (accelerate's TRANSFORMER_BASED_WRAP reads `_no_split_modules`): each transformer block,
     # and each vision-language encoder as a whole, so the frozen EMA target never shares a flat parameter with
-    # trainable weights (FSDP needs one requires_grad per unit unless use_orig_params=True).
-    _no_split_modules = ["VisionLanguageEncoder", "SelfAttentionBlock", "QFormerBlock", "AdaLNDiTBlock"]
+    # trainable weights (FSDP needs one requires_grad per unit unless use_orig_params=True); the averaged
+    # inference weights likewise.
+    _no_split_modules = [
+        "VisionLanguageEncoder", "SelfAttentionBlock", "QFormerBlock", "AdaLNDiTBlock", "WeightAverage"
+    ]
 
     def __init__(self, config: AWMVLAConfig, *, initialise_encoder_from_path: bool = True, **kwargs):
         """`initialise_encoder_from_path=False` skips `config.encoder_init_path` (from_pretrained passes it:
@@ -61,8 +64,9 @@ class AWMVLAPolicy(PreTrainedPolicy):
         return self.model.compute_loss(batch)
 
     def update(self) -> None:
-        """Called by lerobot-train after every optimizer step: move the EMA target towards the encoder."""
-        self.model.update_target()
+        """Called by lerobot-train after every optimizer step: move the EMA target towards the encoder, and
+        the inference weights' average (`weight_average_decay`) towards the trained weights."""
+        self.model.update_averages()
 
     # --- inference -----------------------------------------------------------------------------------
 
