@@ -35,10 +35,8 @@ class AWMVLAPolicy(PreTrainedPolicy):
     # FSDP wrap units (accelerate's TRANSFORMER_BASED_WRAP reads `_no_split_modules`): each transformer block,
     # and each vision-language encoder as a whole, so the frozen EMA target never shares a flat parameter with
     # trainable weights (FSDP needs one requires_grad per unit unless use_orig_params=True); the averaged
-    # inference weights likewise.
-    _no_split_modules = [
-        "VisionLanguageEncoder", "SelfAttentionBlock", "QFormerBlock", "AdaLNDiTBlock", "WeightAverage"
-    ]
+    # inference weights, where kept, are one more unit (see __init__).
+    _no_split_modules = ["VisionLanguageEncoder", "SelfAttentionBlock", "QFormerBlock", "AdaLNDiTBlock"]
 
     def __init__(self, config: AWMVLAConfig, *, initialise_encoder_from_path: bool = True, **kwargs):
         """`initialise_encoder_from_path=False` skips `config.encoder_init_path` (from_pretrained passes it:
@@ -47,6 +45,8 @@ class AWMVLAPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         self.model = AWMVLAModel(config)
+        if self.model.weight_average is not None:
+            self._no_split_modules = [*type(self)._no_split_modules, "WeightAverage"]
         if config.encoder_init_path and initialise_encoder_from_path:
             initialise_encoder(self.model.vl_encoder, self.model.target_encoder, config)
         self._last_future_activations: Tensor | None = None

@@ -270,11 +270,12 @@ def test_without_the_mgda_sync_processes_disagree(runs):
     ) > 10 * PARAM_ATOL
 
 
-def test_fsdp_wrap_units_are_declared_and_never_mix_frozen_and_trainable_weights():
+@pytest.mark.parametrize("weight_average_decay", [0.0, 0.99])
+def test_fsdp_wrap_units_are_declared_and_never_mix_frozen_and_trainable_weights(weight_average_decay):
     from accelerate.utils.dataclasses import get_module_class_from_name
     from policy_helpers import tiny_object_policy
 
-    policy = tiny_object_policy()
+    policy = tiny_object_policy(weight_average_decay=weight_average_decay)
     declared = policy._no_split_modules
     classes = tuple(get_module_class_from_name(policy, name) for name in declared)
     # every name resolves to a module class of the policy
