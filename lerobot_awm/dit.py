@@ -123,9 +123,10 @@ class FlowMatchingDiT(nn.Module):
             # which would pass the scene around the future tokens)
             context = aligned_hidden[:, 1:]
             conditioning = self.time_embed(time) + state_token  # (B, D)
-            x = torch.cat([state_token.unsqueeze(1), actions], dim=1)  # (B, 1 + chunk, D)
+            prefix = [state_token.unsqueeze(1)]  # (B, 1, D)
             if self.action_context == "future_sequence":
-                x = torch.cat([x[:, :1], context, x[:, 1:]], dim=1)  # (B, 1 + M + chunk, D)
+                prefix.append(context)  # (B, M, D)
+            x = torch.cat([*prefix, actions], dim=1)  # (B, 1 [+ M] + chunk, D)
         else:
             parts = [state_token.unsqueeze(1)]  # (B, 1, D)
             if self.future_tokens is not None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 import warnings
 
 import metaworld.policies
@@ -55,7 +54,7 @@ class MetaWorldExpert(SuiteExpert):
         compares Meta-World's own with the adapted one)."""
         super().__init__(env)
         name = policy or self.env.spec_task.expert
-        self._policy_class = getattr(sys.modules[__name__], name, None) or getattr(metaworld.policies, name)
+        self._policy_class = globals().get(name) or getattr(metaworld.policies, name)
         self._policy = self._policy_class()
 
     def reset(self) -> None:

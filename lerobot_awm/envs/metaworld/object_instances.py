@@ -126,7 +126,6 @@ class InstanceSetter:
         mujoco.mju_quat2Mat(rotation, model.geom_quat[self._geom])
         # (3, 3): [j, i] = 1 where the geom's axis i lies along the body's axis j (geoms are axis-aligned).
         self._geom_axes = np.abs(rotation.reshape(3, 3)).round()
-        self._sites = {name: model.site(name).id for name in instance_set.sites(np.zeros(3))}
 
     def apply(self, instance: ObjectInstance) -> None:
         model, geom = self._model, self._geom
@@ -147,7 +146,7 @@ class InstanceSetter:
             model.geom_matid[geom] = -1
             model.geom_rgba[geom] = (*instance.rgb, 1.0)
         for name, position in self.instance_set.sites(np.array(instance.half_extents)).items():
-            model.site_pos[self._sites[name]] = position
+            model.site(name).pos = position
 
     def settle_before_reset(self, sim) -> None:
         """Put the object back at Meta-World's resting height before `sim.reset()`, which reads the object's
