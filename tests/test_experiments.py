@@ -10,15 +10,19 @@ from __future__ import annotations
 import importlib.util
 import json
 import shutil
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 import pytest
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.envs.configs import EnvConfig
 
 from lerobot_awm import frame_cache
+from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.experiments.__main__ import main as experiments_main
 from lerobot_awm.experiments.report import markdown, summary
-from lerobot_awm.experiments.runner import ExperimentRunner, cli_environment, data_path
+from lerobot_awm.experiments.runner import ENV_TYPES, ExperimentRunner, cli_environment, data_path
 from lerobot_awm.experiments.spec import load_experiment
 from lerobot_awm.experiments.stats import paired_difference, summarize
 
@@ -242,6 +246,32 @@ def test_the_gpu_preset_is_a_valid_cuda_experiment_of_the_full_and_policy_only_r
     assert experiment.device == "cuda"
     assert [row.name for row in experiment.rows] == ["awm_vla", "awm_vla_policy_only"]
     assert all("--config_path=configs/gpu.json" in row.flags for row in experiment.rows)
+
+
+@pytest.mark.parametrize(
+    "path", sorted((REPO / "benchmarks" / "experiments").glob("*.json")), ids=lambda path: path.stem
+)
+def test_every_committed_experiment_names_real_suites_and_config_fields(path):
+    """A misspelt flag would otherwise surface only when its CLI call comes, after hours of earlier cells."""
+    experiment = load_experiment(path)
+    env_types = set()
+    for dataset in experiment.datasets:
+        suite, tasks = parse_suite_spec(dataset.suite_spec)
+        assert tasks, dataset.suite_spec
+        env_types.add(ENV_TYPES[suite.name])
+    for row in experiment.rows:
+        policy_fields = {f.name for f in fields(PreTrainedConfig.get_choice_class(row.policy))}
+        for flag in (*row.flags, *row.eval_flags):
+            name = flag.removeprefix("--").partition("=")[0]
+            group, _, field_name = name.partition(".")
+            if group == "policy":
+                assert field_name in policy_fields, f"{path.name}, row {row.name}: {flag}"
+            elif group == "env":
+                for env_type in env_types:
+                    env_fields = {f.name for f in fields(EnvConfig.get_choice_class(env_type))}
+                    assert field_name in env_fields, f"{path.name}, row {row.name}: {flag} ({env_type})"
+            else:
+                assert name == "config_path" and (REPO / flag.partition("=")[2]).is_file(), flag
 
 
 def test_an_inference_setting_row_evaluates_the_checkpoints_of_the_row_it_names(tmp_path):
