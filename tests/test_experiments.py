@@ -519,14 +519,20 @@ def test_results_of_another_definition_are_refused(tmp_path):
     runner(tmp_path, FakeCLIs()).run()
     with pytest.raises(ValueError, match=r"differs in \['budgets'\]"):
         runner(tmp_path, FakeCLIs(), budgets=[2, 4, 8])
-    with pytest.raises(ValueError, match=r"differs in \['datasets'\]"):
-        runner(tmp_path, FakeCLIs(), datasets=[{**SPEC["datasets"][0], "cameras": "front,top"}])
+    with_cameras = {**SPEC["datasets"][0], "cameras": "front,top"}
+    with pytest.raises(ValueError, match=r"differs in \['datasets\[metaworld:reach,push\]'\]"):
+        runner(tmp_path, FakeCLIs(), datasets=[with_cameras])
     changed_row = [{"name": "awm", "policy": "awm_vla", "flags": ["--policy.ema_decay=1.0"]}, SPEC["rows"][1]]
     with pytest.raises(ValueError, match=r"differs in \['rows\[awm\]'\]"):
         runner(tmp_path, FakeCLIs(), rows=changed_row)
     added = FakeCLIs()  # adding a row is allowed: only its cells run
     runner(tmp_path, added, rows=[*SPEC["rows"], {"name": "dp", "policy": "diffusion"}]).run()
     assert {c[1] for c in added.calls if c[0].endswith("lerobot-train")} == {"--policy.type=diffusion"}
+    added = FakeCLIs()  # so is adding a dataset (e.g. another camera framing): only its cells run
+    runner(tmp_path, added, datasets=[*SPEC["datasets"], with_cameras]).run()
+    trains = [c for c in added.calls if c[0].endswith("lerobot-train")]
+    assert len(trains) == 6 and len({f for c in trains for f in c if f.startswith("--dataset.root=")}) == 1
+    assert all("--env.cameras=front,top" in c for c in added.calls if c[0].endswith("lerobot-eval"))
 
 
 def test_results_written_before_a_field_existed_still_resume(tmp_path):

@@ -176,18 +176,25 @@ class ExperimentRunner:
             }
         results = json.loads(self.results_path.read_text())
         recorded = results.get("experiment", {})
-        # Rows may be added to an experiment; anything that changes what a cell means may not. A field that
-        # results written before it existed lack had its default then.
+        # Rows and datasets may be added to an experiment; anything that changes what a cell means may not.
+        # A field that results written before it existed lack had its default then.
         defaults = {
             f.name: f.default if f.default is not MISSING else f.default_factory()
             for f in fields(Experiment)
             if f.default is not MISSING or f.default_factory is not MISSING
         }
         fixed = [
-            k for k in spec if k not in ("rows", "notes") and recorded.get(k, defaults.get(k)) != spec[k]
+            k
+            for k in spec
+            if k not in ("rows", "datasets", "notes") and recorded.get(k, defaults.get(k)) != spec[k]
         ]
         before = {row["name"]: row for row in recorded.get("rows", [])}
         fixed += [f"rows[{row['name']}]" for row in spec["rows"] if before.get(row["name"], row) != row]
+        fixed += [
+            f"datasets[{dataset['suite_spec']}]"
+            for dataset in recorded.get("datasets", [])
+            if dataset not in spec["datasets"]
+        ]
         if results.get("version") != RESULTS_VERSION or fixed:
             raise ValueError(
                 f"{self.results_path} was written for another definition of `{self.experiment.name}` "
