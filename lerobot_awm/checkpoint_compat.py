@@ -94,6 +94,8 @@ ADDED_FIELDS: dict[str, str] = {
                          "policy is built fresh, never on load",
     "action_context": '"observation": the actions cross-attend to the vision-language tokens, as before',
     "weight_average_decay": "0.0: inference reads the trained weights, as before (no averaged copy)",
+    "dit_instruction_conditioning": "False: the instruction reaches the DiT through the vision-language "
+                                    "tokens only, as before",
 }
 
 # Added field whose default is not what files without it meant -> the value such files get. Every new

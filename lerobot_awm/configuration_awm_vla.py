@@ -71,6 +71,10 @@ class AWMVLAConfig(PreTrainedConfig):
         dit_observation_conditioning (bool): Every DiT block's adaptive norm also reads the pooled
             vision-language tokens and the state (Diffusion Policy's FiLM), not only the flow-matching time;
             chosen on validation scenes (README, "Choosing settings on validation scenes").
+        dit_instruction_conditioning (bool): Every DiT block's adaptive norm also reads a projection of the
+            pooled instruction embedding (FiLM on language), a direct path for a goal that only the words name
+            (goal-choice scenes), where the scene-dominated vision-language tokens carry it faintly (README,
+            "Language that decides the goal").
         action_context (str): What the action tokens read the scene from. "observation": one sequence
             [state | future tokens | actions] whose blocks all cross-attend to the vision-language tokens (the
             future tokens are a side branch the actions may ignore). "future_tokens": the blocks up to
@@ -179,6 +183,7 @@ class AWMVLAConfig(PreTrainedConfig):
     num_future_tokens: int = 32  # Learnable future tokens M in the DiT sequence (0: none, policy-only)
     alignment_layer: int = 6  # Future-token activations are read after this many DiT blocks
     dit_observation_conditioning: bool = True  # DiT norms read pooled VL tokens and state besides the time
+    dit_instruction_conditioning: bool = False  # DiT norms also read the pooled instruction embedding (FiLM)
     action_context: str = "observation"  # Actions read "observation" (VL tokens) or only the future tokens
     dropout: float = 0.0  # Dropout in attention and MLP layers
     image_shift: int = 0  # Training-only random shift of frames by up to this many pixels (DrQ); 0 = off

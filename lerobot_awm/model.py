@@ -110,6 +110,7 @@ class AWMVLAModel(nn.Module):
             alignment_layer=config.alignment_layer,
             observation_conditioning=config.dit_observation_conditioning,
             action_context=config.action_context,
+            instruction_dim=self.instructions.embed_dim if config.dit_instruction_conditioning else 0,
             **width,
         )
         # No parameters, so it leaves the initial weights (and old checkpoints' keys) as they were.
@@ -158,6 +159,15 @@ class AWMVLAModel(nn.Module):
     def _language(self, observation: Observation) -> tuple[Tensor, Tensor]:
         return self.instructions(observation.instructions, self.action_head.action_position.device)
 
+    def _instruction_summary(self, language: tuple[Tensor, Tensor]) -> Tensor | None:
+        """The DiT's instruction input where it reads one: the mean of the frozen token embeddings over the
+        instruction's tokens (B, E), the sentence encoder's own pooling."""
+        if not self.config.dit_instruction_conditioning:
+            return None
+        tokens, valid = language  # (B, T, E), (B, T)
+        weights = valid.unsqueeze(-1).to(tokens.dtype)  # (B, T, 1)
+        return (tokens * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1.0)
+
     def sample_actions(
         self, observation: Observation, noise: Tensor | None = None, future_token_offset: Tensor | None = None
     ) -> ActionSample:
@@ -165,7 +175,9 @@ class AWMVLAModel(nn.Module):
         current frame only; the target encoder never runs."""
         cfg = self.config
         encoder, head = self.inference_modules()
-        context = encoder(observation.current.images, *self._language(observation))  # (B, Q, D)
+        language = self._language(observation)
+        context = encoder(observation.current.images, *language)  # (B, Q, D)
+        instruction = self._instruction_summary(language)  # (B, E) | None
         device = observation.state.device
         shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
         if noise is None:
@@ -175,11 +187,14 @@ class AWMVLAModel(nn.Module):
         activations: list[Tensor] = []
         # A separate world part depends on neither the noise nor the time: once for every step
         world = (
-            head.world(observation.state, context, future_token_offset) if head.world_is_separate else None
+            head.world(observation.state, context, future_token_offset, instruction)
+            if head.world_is_separate
+            else None
         )
 
         def velocity(x_t: Tensor, time: Tensor) -> Tensor:
-            out = head(observation.state, x_t, time, context, future_token_offset, world=world)
+            out = head(observation.state, x_t, time, context, future_token_offset, world=world,
+                       instruction=instruction)
             activations.append(out.future_activations)
             return out.velocity
 
@@ -204,7 +219,8 @@ class AWMVLAModel(nn.Module):
         targets = None if action_free else read_actions(batch, cfg, observation.batch_size)
         shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
         noised = self.flow_matching.noise(targets, shape, observation.state.device)
-        dit = self.action_head(observation.state, noised.noisy, noised.time, context)
+        instruction = self._instruction_summary(language)  # (B, E) | None
+        dit = self.action_head(observation.state, noised.noisy, noised.time, context, instruction=instruction)
 
         def encode_target(frames: Frames) -> TargetView:
             with torch.no_grad():

@@ -73,17 +73,53 @@ def test_observation_conditioning_makes_every_block_depend_on_the_image():
     torch.testing.assert_close(outputs[0], outputs[1])
 
 
+def _actions_for_two_instructions(policy) -> tuple[torch.Tensor, torch.Tensor]:
+    """The same frames, state and noise under two instructions naming different goal colours."""
+    policy.eval()
+    observation = inference_batch(policy.config)
+    noise = torch.randn(2, policy.config.chunk_size, 2)
+    blue = dict(observation, task=["push the puck to the blue goal"] * 2)
+    green = dict(observation, task=["push the puck to the green goal"] * 2)
+    return policy.predict_action_chunk(blue, noise=noise), policy.predict_action_chunk(green, noise=noise)
+
+
+def test_instruction_conditioning_gives_the_words_a_path_around_the_encoder():
+    torch.manual_seed(0)
+    for enabled in (True, False):
+        policy = tiny_policy(dit_instruction_conditioning=enabled)
+        _random_modulation(policy.model.action_head)
+        # Cut the encoder's language path: its vision-language tokens no longer depend on the words.
+        policy.model.vl_encoder.language_proj[-1].weight.data.zero_()
+        policy.model.vl_encoder.language_proj[-1].bias.data.zero_()
+        blue, green = _actions_for_two_instructions(policy)
+        if enabled:
+            assert not torch.allclose(blue, green)
+        else:
+            torch.testing.assert_close(blue, green)
+
+
+def test_instruction_conditioned_head_refuses_a_call_without_the_instruction():
+    head = tiny_policy(dit_instruction_conditioning=True).model.action_head
+    with pytest.raises(ValueError, match="instruction"):
+        head(torch.randn(1, 3), torch.randn(1, 4, 2), torch.full((1,), 0.5), torch.randn(1, 8, 32))
+
+
 def test_the_options_only_add_their_own_weights():
     names = set(tiny_policy(dit_observation_conditioning=False).state_dict())
-    assert not any("keypoints" in n or "observation_embed" in n for n in names)
-    extended = set(tiny_policy(vision_keypoints=2).state_dict())  # observation conditioning is the default
+    assert not any(
+        "keypoints" in n or "observation_embed" in n or "instruction_embed" in n for n in names
+    )
+    # observation conditioning is the default
+    extended = set(tiny_policy(vision_keypoints=2, dit_instruction_conditioning=True).state_dict())
     added = extended - names
-    assert added and all("keypoints" in n or "observation_embed" in n for n in added)
+    assert added and all(
+        "keypoints" in n or "observation_embed" in n or "instruction_embed" in n for n in added
+    )
     assert names <= extended
 
 
 def test_options_train_infer_and_round_trip(tmp_path):
-    policy = tiny_policy(vision_keypoints=2)
+    policy = tiny_policy(vision_keypoints=2, dit_instruction_conditioning=True)
     policy.train()
     loss, info = policy.forward(training_batch(policy.config))
     assert torch.isfinite(loss) and all(isinstance(v, float) for v in info.values())
