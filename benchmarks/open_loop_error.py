@@ -11,6 +11,12 @@ the script prints, in the dataset's action units, over the executed part of the 
   - l1: mean |predicted - expert| per action dimension and overall;
   - spread: mean standard deviation between the samples of one frame (0 for a deterministic policy), i.e. how
     much two consecutive re-plans from the same state can disagree.
+With `--swap-words blue,green` every frame is predicted once more with those two words exchanged in its
+instruction (in goal-choice scenes: the other goal's instruction, same scene and same sampling noise), adding
+  - l1_swapped: the error against the expert when told the other goal (a policy that reads the instruction
+    does worse; one that ignores it scores its l1 again);
+  - instruction_effect: mean |chunk(instruction) - chunk(swapped)|, how far the words move the actions (0 for
+    a policy without language input, such as ACT).
 Any policy type with a LeRobot checkpoint works (the type is read from its config.json).
 """
 
@@ -18,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 import torch
@@ -41,8 +48,16 @@ def load(path: str, overrides: dict):
     return policy, preprocessor, postprocessor
 
 
+def swap_words(text: str, pair: tuple[str, str]) -> str:
+    """`text` with the whole words `pair[0]` and `pair[1]` exchanged."""
+    first, second = pair
+    return re.sub(rf"\b({re.escape(first)}|{re.escape(second)})\b",
+                  lambda m: second if m.group(1) == first else first, text)
+
+
 def open_loop_error(
-    path: str, dataset_root: str, frames: int, samples: int, seed: int, overrides: dict
+    path: str, dataset_root: str, frames: int, samples: int, seed: int, overrides: dict,
+    swap: tuple[str, str] | None = None,
 ) -> dict:
     policy, preprocessor, postprocessor = load(path, overrides)
     cfg = policy.config
@@ -55,18 +70,35 @@ def open_loop_error(
     chosen = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed))[:frames].tolist()
     loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, chosen), batch_size=32)
     torch.manual_seed(seed)
-    errors, spreads = [], []
+    errors, spreads, swapped_errors, effects = [], [], [], []
     for raw in loader:
         expert = raw[ACTION]  # (B, executed, A) in dataset units
         valid = ~raw[f"{ACTION}_is_pad"]  # (B, executed)
+        observation = {k: v for k, v in raw.items() if not k.startswith(ACTION)}
+        noise_state = torch.get_rng_state()
         with torch.inference_mode():
-            batch = preprocessor({k: v for k, v in raw.items() if not k.startswith(ACTION)})
+            batch = preprocessor(dict(observation))
             chunks = torch.stack(
                 [postprocessor(policy.predict_action_chunk(batch))[:, :executed] for _ in range(samples)]
             )  # (S, B, executed, A)
+            if swap is not None:
+                observation["task"] = [swap_words(task, swap) for task in observation["task"]]
+                torch.set_rng_state(noise_state)  # the first sample's noise: only the words differ
+                swapped = postprocessor(policy.predict_action_chunk(preprocessor(observation)))[:, :executed]
+                swapped_errors.append((swapped - expert).abs()[valid])  # (N, A)
+                effects.append((swapped - chunks[0]).abs()[valid])  # (N, A)
         errors.append((chunks[0] - expert).abs()[valid])  # (N, A)
         spreads.append(chunks.std(dim=0)[valid] if samples > 1 else torch.zeros_like(errors[-1]))
     error, spread = torch.cat(errors), torch.cat(spreads)
+    swap_scores = {}
+    if swap is not None:
+        swapped_error, effect = torch.cat(swapped_errors), torch.cat(effects)
+        swap_scores = {
+            "swapped_words": list(swap),
+            "l1_swapped": round(swapped_error.mean().item(), 4),
+            "instruction_effect": round(effect.mean().item(), 4),
+            "instruction_effect_per_dim": [round(v, 4) for v in effect.mean(0).tolist()],
+        }
     return {
         "policy": cfg.type,
         "path": path,
@@ -77,6 +109,7 @@ def open_loop_error(
         "l1_per_dim": [round(v, 4) for v in error.mean(0).tolist()],
         "spread": round(spread.mean().item(), 4),
         "spread_per_dim": [round(v, 4) for v in spread.mean(0).tolist()],
+        **swap_scores,
     }
 
 
@@ -94,8 +127,18 @@ def main() -> None:
         metavar="FIELD=JSON",
         help="config override for every policy, e.g. inference_noise_scale=0",
     )
+    parser.add_argument(
+        "--swap-words",
+        metavar="A,B",
+        help="also predict with the words A and B exchanged in every instruction (e.g. blue,green)",
+    )
     parser.add_argument("--output", help="also write the results here as JSON")
     args = parser.parse_args()
+    swap = None
+    if args.swap_words:
+        swap = tuple(word.strip() for word in args.swap_words.split(","))
+        if len(swap) != 2 or not all(swap) or swap[0] == swap[1]:
+            parser.error(f"--swap-words {args.swap_words!r}: expected two different words, A,B")
     overrides = {}
     for spec in args.set:
         field, _, value = spec.partition("=")
@@ -108,12 +151,15 @@ def main() -> None:
         if not path:
             parser.error(f"--policy {spec!r}: expected NAME=CHECKPOINT")
         results[name] = open_loop_error(
-            path, args.dataset_root, args.frames, args.samples, args.seed, overrides
+            path, args.dataset_root, args.frames, args.samples, args.seed, overrides, swap
         )
         r = results[name]
         print(
             f"{name:28s} l1 {r['l1']:.4f} {r['l1_per_dim']}  spread {r['spread']:.4f} {r['spread_per_dim']}"
         )
+        if swap is not None:
+            print(f"{'':28s} l1 with {swap[0]}<->{swap[1]} {r['l1_swapped']:.4f}  instruction effect "
+                  f"{r['instruction_effect']:.4f} {r['instruction_effect_per_dim']}")
     if args.output:
         Path(args.output).write_text(json.dumps(results, indent=1) + "\n")
 
