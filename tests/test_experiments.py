@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import shutil
 from dataclasses import fields
 from pathlib import Path
@@ -357,6 +358,10 @@ def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):
             successes = cell["successes"][task]
             assert len(other) == 5 and not any(o and s for o, s in zip(other, successes, strict=True))
     assert "(other task " in markdown(results)
+    # A row with seeds still to run shows the other task beside each finished seed's success.
+    results["experiment"]["seeds"] = [0, 1]
+    incomplete = r"incomplete \(1/2 seeds\) \| \| \| seed 0: [0-9.]+ \(other task [0-9.]+\)"
+    assert re.search(incomplete, markdown(results))
     (tmp_path / "plain").mkdir()
     ordinary = runner(tmp_path / "plain", FakeCLIs(), seeds=[0], budgets=[2])
     ordinary.run()

@@ -105,7 +105,10 @@ def markdown(results: dict) -> str:
                         for c in results["cells"].values()
                         if (c["row"], c["dataset"], c["budget"]) == (row["name"], key, budget)
                     }
-                    so_far = ", ".join(f"seed {s}: {_percent(done[s]['success_rate'])}" for s in sorted(done))
+                    so_far = ", ".join(
+                        f"seed {s}: {_percent(done[s]['success_rate'])}{_other_task_text([done[s]])}"
+                        for s in sorted(done)
+                    )
                     status = f"incomplete ({len(done)}/{len(seeds)} seeds)"
                     cost = f"{np.mean([c['train_s_per_step'] for c in done.values()]):.2f}" if done else ""
                     lines.append(f"| {row['name']} | {status} | | | {so_far} | | {cost} |")
@@ -114,16 +117,12 @@ def markdown(results: dict) -> str:
                 delta = entry.get("difference_vs_" + reference)
                 delta_text = f"{_percent(delta['mean'])} {_interval(delta)}" if delta else "—"
                 per_seed = ", ".join(_percent(v) for v in overall["per_seed"])
-                success = _percent(overall["mean"])
-                other = [
-                    s
+                cells = [
+                    c
                     for c in results["cells"].values()
                     if (c["row"], c["dataset"], c["budget"]) == (row["name"], key, budget)
-                    for per_task in c.get("did_other_task", {}).values()
-                    for s in per_task
                 ]
-                if other:  # goal-choice scenes: how often the policy did the task it was not asked for
-                    success += f" (other task {_percent(float(np.mean(other)))})"
+                success = _percent(overall["mean"]) + _other_task_text(cells)
                 lines.append(
                     f"| {row['name']} | {success} | {_percent(overall['std_over_seeds'])} "
                     f"| {_interval(overall)} | {per_seed} | {delta_text} | {entry['train_s_per_step']:.2f} |"
@@ -131,6 +130,13 @@ def markdown(results: dict) -> str:
             lines += _world_model_table(results, key, budget)
             lines += _loss_weighting_table(results, key, budget)
     return "\n".join(lines) + "\n"
+
+
+def _other_task_text(cells: list[dict]) -> str:
+    """" (other task N%)": in goal-choice scenes, how often the policy did the task it was not asked for
+    over `cells`' episodes; empty elsewhere."""
+    other = [s for c in cells for per_task in c.get("did_other_task", {}).values() for s in per_task]
+    return f" (other task {_percent(float(np.mean(other)))})" if other else ""
 
 
 def _loss_weighting_table(results: dict, dataset_key: str, budget: int) -> list[str]:
