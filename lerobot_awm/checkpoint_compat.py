@@ -96,6 +96,7 @@ ADDED_FIELDS: dict[str, str] = {
     "weight_average_decay": "0.0: inference reads the trained weights, as before (no averaged copy)",
     "dit_instruction_conditioning": "False: the instruction reaches the DiT through the vision-language "
                                     "tokens only, as before",
+    "vision_instruction_conditioning": "False: the CNN sees the image alone, as before",
 }
 
 # Added field whose default is not what files without it meant -> the value such files get. Every new

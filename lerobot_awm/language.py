@@ -90,3 +90,10 @@ class InstructionEmbedder:
             embeddings[i, : e.shape[0]] = e
             mask[i, : e.shape[0]] = True
         return embeddings.to(device), mask.to(device)
+
+
+def pool_instruction(tokens: Tensor, valid: Tensor) -> Tensor:
+    """The mean of the frozen token embeddings (B, T, E) over each instruction's valid tokens (B, T):
+    (B, E), the sentence encoder's own pooling, for the modules that read one vector per instruction."""
+    weights = valid.unsqueeze(-1).to(tokens.dtype)  # (B, T, 1)
+    return (tokens * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1.0)

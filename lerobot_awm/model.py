@@ -20,7 +20,7 @@ from .augmentation import RandomShift
 from .configuration_awm_vla import AWMVLAConfig
 from .dit import FlowMatchingDiT
 from .inputs import Frames, Observation, read_actions, read_objects, read_observation
-from .language import InstructionEmbedder
+from .language import InstructionEmbedder, pool_instruction
 from .loss_weighting import LossWeighting
 from .objectives import (
     FlowMatchingObjective,
@@ -86,6 +86,7 @@ class AWMVLAModel(nn.Module):
             cnn_channels=config.cnn_channels,
             out_dim=config.hidden_dim,
             num_keypoints=config.vision_keypoints,
+            condition_dim=config.hidden_dim if config.vision_instruction_conditioning else 0,
         )
         width = dict(
             dim=config.hidden_dim,
@@ -164,9 +165,7 @@ class AWMVLAModel(nn.Module):
         instruction's tokens (B, E), the sentence encoder's own pooling."""
         if not self.config.dit_instruction_conditioning:
             return None
-        tokens, valid = language  # (B, T, E), (B, T)
-        weights = valid.unsqueeze(-1).to(tokens.dtype)  # (B, T, 1)
-        return (tokens * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1.0)
+        return pool_instruction(*language)
 
     def sample_actions(
         self, observation: Observation, noise: Tensor | None = None, future_token_offset: Tensor | None = None

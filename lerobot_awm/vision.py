@@ -45,7 +45,7 @@ class ConvTokenizer(nn.Module):
     """
 
     def __init__(self, channels: tuple[int, ...], out_dim: int, num_keypoints: int = 0,
-                 image_shape: tuple[int, int] | None = None):
+                 image_shape: tuple[int, int] | None = None, condition_dim: int = 0):
         super().__init__()
         layers: list[nn.Module] = [
             nn.Conv2d(3, channels[0], kernel_size=4, stride=4), nn.GroupNorm(1, channels[0]), nn.GELU()
@@ -56,6 +56,13 @@ class ConvTokenizer(nn.Module):
             ]
         self.body = nn.Sequential(*layers)
         self.proj = nn.Conv2d(channels[-1], out_dim, kernel_size=1)
+        # One FiLM per stage, zero-initialised so that the conditioned CNN starts as the plain one.
+        self.stage_film = None
+        if condition_dim:
+            self.stage_film = nn.ModuleList(nn.Linear(condition_dim, 2 * c) for c in channels)
+            for film in self.stage_film:
+                nn.init.zeros_(film.weight)
+                nn.init.zeros_(film.bias)
         # Keypoints read the body after this many layers: the last stage's input (the stem's output when the
         # stem is the only stage). Each stage is conv, norm, GELU.
         self.keypoint_depth = max(len(self.body) - 3, 3)
@@ -65,13 +72,34 @@ class ConvTokenizer(nn.Module):
                 keypoint_input = self.body[: self.keypoint_depth](torch.zeros(1, 3, *image_shape))
             self.keypoints = SpatialKeypoints(tuple(keypoint_input.shape[1:]), num_keypoints, out_dim)
 
-    def forward(self, images: Tensor) -> tuple[Tensor, Tensor | None]:  # (N, 3, H, W) in [0, 1]
-        """Returns the grid tokens (N, h*w, D), row-major over the (h, w) grid, and the keypoint tokens
+    @property
+    def condition_dim(self) -> int:
+        return self.stage_film[0].in_features if self.stage_film is not None else 0
+
+    def forward(self, images: Tensor, condition: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
+        """images: (N, 3, H, W) in [0, 1]; condition: (N, condition_dim), what the stages' FiLM reads.
+
+        Returns the grid tokens (N, h*w, D), row-major over the (h, w) grid, and the keypoint tokens
         (N, K, D) or None."""
-        hidden = self.body[: self.keypoint_depth](images * 2.0 - 1.0)
-        features = self.body[self.keypoint_depth :](hidden)  # (N, C, h, w)
+        if (condition is None) != (self.stage_film is None):
+            raise ValueError(
+                f"ConvTokenizer: expected `condition` (N, {self.condition_dim}) exactly when built with "
+                f"condition_dim > 0; got condition={'None' if condition is None else tuple(condition.shape)}"
+            )
+        hidden = self._run_body(images * 2.0 - 1.0, 0, self.keypoint_depth, condition)
+        features = self._run_body(hidden, self.keypoint_depth, len(self.body), condition)  # (N, C, h, w)
         grid = self.proj(features).flatten(2).transpose(1, 2)  # (N, h*w, D)
         return grid, self.keypoints(hidden) if self.keypoints is not None else None
+
+    def _run_body(self, x: Tensor, start: int, stop: int, condition: Tensor | None) -> Tensor:
+        """Layers [start, stop) of the body; each stage's normalised features are scaled and shifted by its
+        FiLM of the condition (every stage is conv, norm, GELU)."""
+        for index in range(start, stop):
+            x = self.body[index](x)
+            if self.stage_film is not None and isinstance(self.body[index], nn.GroupNorm):
+                scale, shift = self.stage_film[index // 3](condition).chunk(2, dim=-1)  # (N, C) each
+                x = x * (1.0 + scale[:, :, None, None]) + shift[:, :, None, None]
+        return x
 
     def grid_shape(self, image_shape: tuple[int, int]) -> tuple[int, int]:
         with torch.no_grad():
@@ -98,7 +126,14 @@ class PretrainedTokenizer(nn.Module):
         self.register_buffer("pixel_std", torch.tensor(std).view(1, 3, 1, 1), persistent=False)
         self.image_size = getattr(model_config, "image_size", None)
 
-    def forward(self, images: Tensor) -> Tensor:  # (N, 3, H, W) in [0, 1]
+    def forward(self, images: Tensor, condition: Tensor | None = None) -> tuple[Tensor, None]:
+        """images: (N, 3, H, W) in [0, 1]. A pretrained model takes no FiLM `condition` (config refuses
+        it)."""
+        if condition is not None:
+            raise ValueError(
+                'PretrainedTokenizer: got a FiLM condition; vision_instruction_conditioning needs '
+                'vision_backbone="cnn".'
+            )
         if self.image_size is not None and images.shape[-1] != self.image_size:
             images = F.interpolate(
                 images, size=(self.image_size, self.image_size), mode="bilinear", align_corners=False
@@ -129,18 +164,20 @@ class MultiCameraEncoder(nn.Module):
 
     def __init__(self, *, camera_keys: list[str], image_shape: tuple[int, int], backbone: str,
                  pretrained_name: str | None, cnn_channels: tuple[int, ...], out_dim: int,
-                 num_keypoints: int = 0):
+                 num_keypoints: int = 0, condition_dim: int = 0):
         super().__init__()
         self.camera_keys = list(camera_keys)
         self.image_shape = tuple(image_shape)  # (H, W) the tokenizer sees
+        self.condition_dim = condition_dim
         if backbone == "cnn":
             self.tokenizer: nn.Module = ConvTokenizer(
-                tuple(cnn_channels), out_dim, num_keypoints, self.image_shape
+                tuple(cnn_channels), out_dim, num_keypoints, self.image_shape, condition_dim
             )
         else:
             self.tokenizer = PretrainedTokenizer(pretrained_name, out_dim)
         with torch.no_grad():
-            num_tokens = self.tokenizer(torch.zeros(1, 3, *self.image_shape))[0].shape[1]
+            probe_condition = torch.zeros(1, condition_dim) if condition_dim else None
+            num_tokens = self.tokenizer(torch.zeros(1, 3, *self.image_shape), probe_condition)[0].shape[1]
         self.camera_embed = nn.Parameter(torch.zeros(len(self.camera_keys), 1, out_dim))
         self.position_embed = nn.Parameter(torch.randn(1, num_tokens, out_dim) * 0.02)
         self.tokens_per_camera = num_tokens
@@ -151,14 +188,17 @@ class MultiCameraEncoder(nn.Module):
     def token_layout(self) -> TokenLayout:
         return TokenLayout(self.camera_keys, self.tokens_per_camera, self.grid_shape)
 
-    def forward(self, images: dict[str, Tensor]) -> CameraTokens:
-        """images: camera key -> (B, 3, H, W) in [0, 1]."""
+    def forward(self, images: dict[str, Tensor], condition: Tensor | None = None) -> CameraTokens:
+        """images: camera key -> (B, 3, H, W) in [0, 1]; condition: (B, condition_dim), the same for every
+        camera of a sample, where the CNN is conditioned."""
         stacked = torch.stack([images[key] for key in self.camera_keys], dim=1)  # (B, C, 3, H, W)
         batch, n_cams = stacked.shape[:2]
         flat = stacked.flatten(0, 1)  # (B*C, 3, H, W)
         if tuple(flat.shape[-2:]) != self.image_shape:
             flat = F.interpolate(flat, size=self.image_shape, mode="bilinear", align_corners=False)
-        grid, keypoints = self.tokenizer(flat)  # (B*C, T, D), (B*C, K, D) | None
+        if condition is not None:
+            condition = condition.repeat_interleave(n_cams, dim=0)  # (B*C, condition_dim)
+        grid, keypoints = self.tokenizer(flat, condition)  # (B*C, T, D), (B*C, K, D) | None
         camera_embed = self.camera_embed.unsqueeze(0)  # (1, C, 1, D)
         grid = (grid + self.position_embed).view(batch, n_cams, self.tokens_per_camera, -1) + camera_embed
         if keypoints is not None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from .language import pool_instruction
 from .layers import QFormerBlock, SelfAttentionBlock
 from .vision import MultiCameraEncoder
 
@@ -22,6 +23,18 @@ class VisionLanguageEncoder(nn.Module):
             nn.Linear(language_dim, dim), nn.GELU(approximate="tanh"), nn.Linear(dim, dim)
         )
         self.modality_embed = nn.Parameter(torch.zeros(2, dim))  # 0: vision, 1: language
+        # Where the CNN is instruction-conditioned (FiLM, as RT-1's image encoder): its stages read this
+        # projection of the pooled instruction, so the words can pick out what to look at before any token
+        # exists, which fusing words and finished tokens only later cannot.
+        self.instruction_condition = (
+            nn.Sequential(
+                nn.LayerNorm(language_dim),
+                nn.Linear(language_dim, camera_encoder.condition_dim),
+                nn.GELU(approximate="tanh"),
+            )
+            if camera_encoder.condition_dim
+            else None
+        )
         self.fuser = nn.ModuleList(
             SelfAttentionBlock(dim, num_heads, mlp_ratio, dropout) for _ in range(fuser_layers)
         )
@@ -38,7 +51,12 @@ class VisionLanguageEncoder(nn.Module):
 
         Returns (B, num_queries, D), and with `return_camera_tokens` also the camera tokens (B, Nv, D).
         """
-        camera_tokens, keypoint_tokens = self.cameras(images)  # (B, Nv, D), (B, Nk, D) | None
+        condition = (
+            self.instruction_condition(pool_instruction(language, language_mask))  # (B, Dc)
+            if self.instruction_condition is not None
+            else None
+        )
+        camera_tokens, keypoint_tokens = self.cameras(images, condition)  # (B, Nv, D), (B, Nk, D) | None
         if keypoint_tokens is not None:
             vision_tokens = torch.cat([camera_tokens, keypoint_tokens], dim=1)  # (B, Nv + Nk, D)
         else:

@@ -1,6 +1,6 @@
-"""Design options of the policy: spatial-softmax keypoint tokens, observation-conditioned DiT norms and the
-inference noise scale; what each does, and that each adds only its own weights (old checkpoints: see
-test_checkpoint_errors)."""
+"""Design options of the policy: spatial-softmax keypoint tokens, observation- and instruction-conditioned
+DiT norms, the instruction-conditioned CNN and the inference noise scale; what each does, and that each adds
+only its own weights (old checkpoints: see test_checkpoint_errors)."""
 
 import pytest
 import torch
@@ -104,22 +104,69 @@ def test_instruction_conditioned_head_refuses_a_call_without_the_instruction():
         head(torch.randn(1, 3), torch.randn(1, 4, 2), torch.full((1,), 0.5), torch.randn(1, 8, 32))
 
 
+def _camera_tokens_for_two_instructions(policy) -> tuple[torch.Tensor, torch.Tensor]:
+    """The encoder's camera tokens of the same frames under two instructions naming different goals."""
+    images = {"observation.image": torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(0))}
+    tokens = []
+    for text in ("reach the blue target", "reach the green target"):
+        language = policy.model.instructions([text] * 2, torch.device("cpu"))
+        tokens.append(policy.model.vl_encoder(images, *language, return_camera_tokens=True)[1])
+    return tokens[0], tokens[1]
+
+
+def test_vision_instruction_conditioning_lets_the_words_change_what_the_cnn_sees():
+    plain = tiny_policy()
+    blue, green = _camera_tokens_for_two_instructions(plain)
+    torch.testing.assert_close(blue, green)  # without it the camera tokens are the scene alone
+
+    conditioned = tiny_policy(vision_instruction_conditioning=True)
+    films = conditioned.model.vl_encoder.cameras.tokenizer.stage_film
+    assert len(films) == len(conditioned.config.cnn_channels)
+    # Zero-initialised FiLM: at the start the conditioned CNN computes what the plain one does.
+    missing, unexpected = conditioned.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all("film" in n or "instruction_condition" in n for n in missing)
+    blue, green = _camera_tokens_for_two_instructions(conditioned)
+    torch.testing.assert_close(blue, _camera_tokens_for_two_instructions(plain)[0])
+    torch.testing.assert_close(blue, green)
+    for film in films:  # as after training: now the words reach the image tokens
+        torch.nn.init.normal_(film.weight, std=0.5)
+    blue, green = _camera_tokens_for_two_instructions(conditioned)
+    assert not torch.allclose(blue, green)
+
+
+def test_vision_instruction_conditioning_needs_the_cnn_backbone():
+    with pytest.raises(ValueError, match="vision_instruction_conditioning"):
+        tiny_config(
+            vision_instruction_conditioning=True, vision_backbone="pretrained", pretrained_vision_model="x"
+        )
+    tokenizer = tiny_policy(vision_instruction_conditioning=True).model.vl_encoder.cameras.tokenizer
+    with pytest.raises(ValueError, match="condition"):
+        tokenizer(torch.rand(1, 3, 32, 32))
+
+
+OPTION_WEIGHTS = (
+    "keypoints", "observation_embed", "instruction_embed", "stage_film", "instruction_condition"
+)
+
+
 def test_the_options_only_add_their_own_weights():
     names = set(tiny_policy(dit_observation_conditioning=False).state_dict())
-    assert not any(
-        "keypoints" in n or "observation_embed" in n or "instruction_embed" in n for n in names
-    )
+    assert not any(option in n for n in names for option in OPTION_WEIGHTS)
     # observation conditioning is the default
-    extended = set(tiny_policy(vision_keypoints=2, dit_instruction_conditioning=True).state_dict())
-    added = extended - names
-    assert added and all(
-        "keypoints" in n or "observation_embed" in n or "instruction_embed" in n for n in added
+    extended = set(
+        tiny_policy(
+            vision_keypoints=2, dit_instruction_conditioning=True, vision_instruction_conditioning=True
+        ).state_dict()
     )
+    added = extended - names
+    assert added and all(any(option in n for option in OPTION_WEIGHTS) for n in added)
     assert names <= extended
 
 
 def test_options_train_infer_and_round_trip(tmp_path):
-    policy = tiny_policy(vision_keypoints=2, dit_instruction_conditioning=True)
+    policy = tiny_policy(
+        vision_keypoints=2, dit_instruction_conditioning=True, vision_instruction_conditioning=True
+    )
     policy.train()
     loss, info = policy.forward(training_batch(policy.config))
     assert torch.isfinite(loss) and all(isinstance(v, float) for v in info.values())
