@@ -12,6 +12,7 @@ pytest.importorskip("metaworld")
 
 from suite_helpers import expert_episode, vector_expert_episode
 
+from lerobot_awm.envs.metaworld import goal_choice
 from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
 from lerobot_awm.envs.metaworld.env import MetaWorldEnv
 from lerobot_awm.envs.metaworld.expert import MetaWorldExpert
@@ -19,7 +20,8 @@ from lerobot_awm.envs.metaworld.tasks import GOAL_COLOURS, SUITES, TASKS, MetaWo
 from lerobot_awm.envs.outcomes import main as outcomes_main
 from lerobot_awm.envs.outcomes import summarize
 
-CHOICE_TASKS = SUITES["goal-choice6"]
+SUITE_TASKS = SUITES["goal-choice6"]
+CHOICE_TASKS = tuple(name for name, task in TASKS.items() if task.goal_choice is not None)
 FAMILIES = sorted({name.rsplit("-", 1)[0] for name in CHOICE_TASKS})
 
 
@@ -28,7 +30,7 @@ def _pair(family: str, **kwargs) -> dict[str, MetaWorldEnv]:
 
 
 def test_the_suite_has_six_tasks_in_three_scene_families_with_a_phrasing_split():
-    assert len(CHOICE_TASKS) == 6 and len(FAMILIES) == 3
+    assert len(SUITE_TASKS) == 6 and len({name.rsplit("-", 1)[0] for name in SUITE_TASKS}) == 3
     for name in CHOICE_TASKS:
         task = TASKS[name]
         assert len(task.train_instructions) >= 5 and len(task.heldout_instructions) >= 3
@@ -157,6 +159,33 @@ def test_goal_choice_task_records_are_checked():
         MetaWorldTask(**base, objects=(("puck", "obj"), None), goal_site="goal", goal_choice="purple")
     with pytest.raises(ValueError, match="keeps slot 2"):
         MetaWorldTask(**base, objects=(("puck", "obj"), ("peg", "peg")), goal_site="goal", goal_choice="blue")
+    with pytest.raises(ValueError, match="goal_scene is only for goal-choice tasks"):
+        MetaWorldTask(**base, objects=(("puck", "obj"), None), goal_site="goal", goal_scene="reach-table")
+    with pytest.raises(ValueError, match="'reach-tabel' has no goal-choice scene"):
+        goal_choice.scene_for("reach-tabel")
+
+
+def _marker_areas(observation: dict) -> np.ndarray:
+    box = observation["objects.box.front"][2:]  # (2, 4) both goal markers: x0, y0, x1, y1, frame fractions
+    return (box[:, 2] - box[:, 0]) * (box[:, 3] - box[:, 1])  # (2,)
+
+
+def test_table_scene_puts_both_goals_at_one_height_with_wider_markers():
+    """Same scene seed, same goal xy as the reach pair; the markers lie at one height and are drawn twice
+    as wide, so that one camera places them (README, "Language that decides the goal")."""
+    floating = MetaWorldEnv("reach-blue", render_size=96)
+    table = MetaWorldEnv("reach-table-blue", render_size=96)
+    height = goal_choice.SCENES["reach-table"].goal_height
+    try:
+        for seed in range(3):
+            before, after = floating.reset(seed=seed)[0], table.reset(seed=seed)[0]
+            np.testing.assert_allclose(before["objects.pose"][2:, :2], after["objects.pose"][2:, :2])
+            np.testing.assert_allclose(after["objects.pose"][2:, 2], height)
+            assert table.privileged_state[38] == height  # the goal the expert reads
+            assert (_marker_areas(after) > 2 * _marker_areas(before)).all()  # twice as wide, if not as near
+    finally:
+        floating.close()
+        table.close()
 
 
 @pytest.mark.slow

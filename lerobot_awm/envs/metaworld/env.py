@@ -74,7 +74,9 @@ class MetaWorldEnv(SuiteEnv):
         self._sim = None
         self._raw: np.ndarray | None = None  # (39,) Meta-World state: hand, gripper, objects, previous, goal
         spec = self.spec_task
-        self._choice = None if spec.goal_choice is None else goal_choice.scene_for(spec.env_name)
+        self._choice = None
+        if spec.goal_choice is not None:
+            self._choice = goal_choice.scene_for(spec.goal_scene or spec.env_name)
         self._other_goal: np.ndarray | None = None  # (3,) the marker a goal-choice task must not use
         self._reached_other_goal = False
 

@@ -35,21 +35,29 @@ class GoalChoiceScene:
     moved: str  # "hand" (Meta-World's tcp centre) or "object" (its task point, obs[4:7])
     radius: float  # Meta-World's own success radius for this env (m)
     goal_on_table: bool  # the goal's height is the object's (push); else drawn from the env's goal range
+    # Both goals at this height (m) instead: one camera then tells a marker's 3D position from its pixels,
+    # where a height drawn from the goal range leaves it anywhere along the camera's ray. None: drawn.
+    goal_height: float | None = None
+    marker_radius: float | None = None  # both markers' sphere radius (m); None: Meta-World's (0.02)
 
 
+# Keyed by Meta-World env name (the scene of a task whose `goal_scene` is unset) or by a `goal_scene` name.
 SCENES: dict[str, GoalChoiceScene] = {
     "reach-v3": GoalChoiceScene(moved="hand", radius=0.05, goal_on_table=False),
     "push-v3": GoalChoiceScene(moved="object", radius=0.05, goal_on_table=True),
     "pick-place-v3": GoalChoiceScene(moved="object", radius=0.07, goal_on_table=False),
+    # Markers 4 px wide at 96 px and at any height were not found by any policy trained here
+    # (README, "Language that decides the goal"): these lie on the table and are twice as wide.
+    "reach-table": GoalChoiceScene(
+        moved="hand", radius=0.05, goal_on_table=False, goal_height=0.04, marker_radius=0.04
+    ),
 }
 
 
-def scene_for(env_name: str) -> GoalChoiceScene:
-    if env_name not in SCENES:
-        raise ValueError(
-            f"goal_choice: Meta-World env {env_name!r} has no goal-choice scene ({sorted(SCENES)})"
-        )
-    return SCENES[env_name]
+def scene_for(name: str) -> GoalChoiceScene:
+    if name not in SCENES:
+        raise ValueError(f"goal_choice: {name!r} has no goal-choice scene ({sorted(SCENES)})")
+    return SCENES[name]
 
 
 def with_second_marker(env_class: type) -> type:
@@ -94,6 +102,8 @@ def place_markers(sim, scene: GoalChoiceScene, scene_seed: int, instructed: str)
             break
     low, high = sim.goal_space.low[2], sim.goal_space.high[2]
     height = first[2] if scene.goal_on_table else rng.uniform(low, high)
+    if scene.goal_height is not None:
+        first[2] = height = scene.goal_height
     second = np.array([*xy, height])
     goals = (first, second) if rng.random() < 0.5 else (second, first)
     by_colour = dict(zip(GOAL_COLOURS, goals, strict=True))  # colour -> (3,)
@@ -104,6 +114,9 @@ def place_markers(sim, scene: GoalChoiceScene, scene_seed: int, instructed: str)
     model.site("goal").rgba = GOAL_COLOURS[instructed]
     model.site(OTHER_GOAL_SITE).pos = by_colour[other_colour]
     model.site(OTHER_GOAL_SITE).rgba = GOAL_COLOURS[other_colour]
+    if scene.marker_radius is not None:
+        for site in ("goal", OTHER_GOAL_SITE):
+            model.site(site).size[0] = scene.marker_radius
     mujoco.mj_forward(model, sim.data)
     return by_colour[other_colour].copy()
 

@@ -32,6 +32,7 @@ class MetaWorldTask(SuiteTask):
     # class "goal" too (checkpoints size their class embeddings by the vocabulary, so it is not extended),
     # and slot 3 is always the instructed one. None: an ordinary Meta-World scene with one goal.
     goal_choice: str | None = None
+    goal_scene: str | None = None  # a goal-choice scene of goal_choice.SCENES; None: the one of `env_name`
 
     def __post_init__(self) -> None:
         if self.goal_choice is not None:
@@ -39,6 +40,8 @@ class MetaWorldTask(SuiteTask):
                 raise ValueError(f"{self.name}: goal_choice must be one of {sorted(GOAL_COLOURS)}")
             if self.objects[1] is not None or self.goal_site is None:
                 raise ValueError(f"{self.name}: a goal-choice task keeps slot 2 for the other goal marker")
+        elif self.goal_scene is not None:
+            raise ValueError(f"{self.name}: goal_scene is only for goal-choice tasks (set goal_choice)")
 
     def slot_names(self) -> tuple[str | None, ...]:
         if self.goal_choice is not None:
@@ -58,6 +61,7 @@ def _load() -> tuple[dict[str, MetaWorldTask], dict[str, tuple[str, ...]]]:
             second_object_site=t.get("second_object_site"),
             goal_site=t["goal_site"],
             goal_choice=t.get("goal_choice"),
+            goal_scene=t.get("goal_scene"),
             train_instructions=tuple(t["train"]),
             heldout_instructions=tuple(t["heldout"]),
         )
