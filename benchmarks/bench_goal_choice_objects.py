@@ -1,6 +1,6 @@
-"""The goal-choice suite (`metaworld:goal-choice6`) and held-out objects (`novel_objects`): the scripted
-experts on test scenes, and env speed against the ordinary Meta-World task of the same scene. All numbers
-come from this one run on this machine.
+"""The goal-choice scenes (`metaworld:goal-choice6` and the reach-table pair) and held-out objects
+(`novel_objects`): the scripted experts on test scenes, and env speed against the ordinary Meta-World task of
+the same scene. All numbers come from this one run on this machine.
 
     MUJOCO_GL=egl python benchmarks/bench_goal_choice_objects.py [--episodes 50] [--steps 150] [--tasks a,b]
 
@@ -24,7 +24,7 @@ import numpy as np
 
 from lerobot_awm.envs.metaworld.env import MetaWorldEnv
 from lerobot_awm.envs.metaworld.expert import MetaWorldExpert
-from lerobot_awm.envs.metaworld.tasks import SUITES
+from lerobot_awm.envs.metaworld.tasks import TASKS
 
 
 def expert_outcomes(
@@ -80,7 +80,7 @@ def main() -> None:
     )
     args = parser.parse_args()
 
-    tasks = SUITES["goal-choice6"]
+    tasks = [name for name, task in TASKS.items() if task.goal_choice is not None]
     expert_tasks = args.tasks.split(",") if args.tasks else ["push", "pick-place", "peg-insert-side", *tasks]
     print(f"expert on {args.episodes} test scenes per task")
     print(f"{'task':<18} {'objects':<9} {'success':>8} {'other':>8} {'steps':>6}")
@@ -98,9 +98,11 @@ def main() -> None:
 
     print(f"\nenv speed, 128 px, {args.steps} steps (steps/s)")
     print(f"{'family':<12} {'goal-choice':>12} {'ordinary':>9} {'ratio':>6}")
+    # The ordinary task of a family is the one of the same Meta-World env without a goal choice.
+    ordinary_of = {t.env_name: name for name, t in TASKS.items() if t.goal_choice is None}
     for family in sorted({task.rsplit("-", 1)[0] for task in tasks}):
         choice = steps_per_second(f"{family}-blue", args.steps)
-        ordinary = steps_per_second(family, args.steps)
+        ordinary = steps_per_second(ordinary_of[TASKS[f"{family}-blue"].env_name], args.steps)
         print(f"{family:<12} {choice:>12.1f} {ordinary:>9.1f} {choice / ordinary:>6.2f}")
 
 

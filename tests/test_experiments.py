@@ -22,7 +22,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot_awm import frame_cache
 from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.experiments.__main__ import main as experiments_main
-from lerobot_awm.experiments.report import markdown, summary
+from lerobot_awm.experiments.report import instruction_pairs, markdown, summary
 from lerobot_awm.experiments.runner import ENV_TYPES, ExperimentRunner, cli_environment, data_path
 from lerobot_awm.experiments.spec import load_experiment
 from lerobot_awm.experiments.stats import paired_difference, summarize
@@ -358,6 +358,7 @@ def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):
             successes = cell["successes"][task]
             assert len(other) == 5 and not any(o and s for o, s in zip(other, successes, strict=True))
     assert "(other task " in markdown(results)
+    assert "| a marker under both |" in markdown(results)
     # A row with seeds still to run shows the other task beside each finished seed's success.
     results["experiment"]["seeds"] = [0, 1]
     incomplete = r"incomplete \(1/2 seeds\) \| \| \| seed 0: [0-9.]+ \(other task [0-9.]+\)"
@@ -366,6 +367,18 @@ def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):
     ordinary = runner(tmp_path / "plain", FakeCLIs(), seeds=[0], budgets=[2])
     ordinary.run()
     assert all("did_other_task" not in c for c in ordinary.results["cells"].values())
+
+
+def test_instruction_pairs_tell_a_policy_that_ignores_the_words_from_one_that_follows_them():
+    # Scenes 0-4 of one pair: both named; blue's marker under both; green's under both; swapped; one missed.
+    cell = {
+        "successes": {"reach-blue": [1, 1, 0, 0, 0], "reach-green": [1, 0, 1, 0, 1], "push-blue": [1]},
+        "did_other_task": {"reach-blue": [0, 0, 1, 1, 0], "reach-green": [0, 1, 0, 1, 0], "push-blue": [0]},
+    }
+    counts = {"pairs": 5, "both_reached": 4, "named": 1, "same": 2, "swapped": 1}
+    assert instruction_pairs([cell]) == counts  # push-blue has no pair in the cell: not counted
+    assert instruction_pairs([cell, cell]) == {k: 2 * v for k, v in counts.items()}
+    assert instruction_pairs([{"successes": {"reach": [1]}}])["pairs"] == 0  # not a goal-choice cell
 
 
 def test_world_model_scores_sit_next_to_success_for_awm_rows_and_policy_only_gets_the_token_probe(tmp_path):
