@@ -1,0 +1,63 @@
+"""How much of the frozen sentence encoder's pooled instruction embedding the goal's colour moves, against how
+much the phrasing does: the cosine between the pooled embeddings (the mean over word pieces that
+`pool_instruction` feeds the policy) of two goal-choice tasks' phrasings.
+
+    HF_HUB_OFFLINE=1 python benchmarks/instruction_similarity.py [--tasks reach-table-blue,reach-table-green]
+        [--split train]
+
+Prints three mean cosines: the same phrasing naming the other colour (phrasing i of one task against phrasing
+i of the other: the pairs are written as the same sentence with the colours exchanged), two phrasings of one
+task, and two different phrasings of the two tasks. When the first is near 1 and far above the second, a
+policy sees the phrasing in this embedding far more than the goal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+
+import torch
+
+from lerobot_awm.envs.metaworld.tasks import TASKS
+from lerobot_awm.language import InstructionEmbedder, pool_instruction
+
+
+def pooled(embedder: InstructionEmbedder, texts: list[str]) -> torch.Tensor:
+    tokens, mask = embedder(texts, torch.device("cpu"))  # (N, T, E), (N, T)
+    return torch.nn.functional.normalize(pool_instruction(tokens, mask), dim=-1)  # (N, E)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--tasks", default="reach-table-blue,reach-table-green", help="two goal-choice tasks")
+    parser.add_argument("--split", default="train", choices=("train", "heldout"), help="which phrasings")
+    args = parser.parse_args()
+    names = args.tasks.split(",")
+    if len(names) != 2 or any(name not in TASKS for name in names):
+        raise SystemExit(f"--tasks: expected two task names of the Meta-World suite, got {args.tasks!r}")
+    phrasings = [TASKS[name].instructions(args.split) for name in names]
+    if len(phrasings[0]) != len(phrasings[1]):
+        raise SystemExit(f"--tasks: {names} have different numbers of {args.split} phrasings")
+    colours = [TASKS[name].goal_choice for name in names]
+    if None in colours or colours[0] == colours[1]:
+        raise SystemExit(f"--tasks: expected two goal-choice tasks of different colours, got {names}")
+    exchange = dict(zip(colours, reversed(colours), strict=True))
+    for a, b in zip(*phrasings, strict=True):
+        if re.sub("|".join(colours), lambda word: exchange[word.group()], a) != b:
+            raise SystemExit(f"--tasks: {b!r} is not {a!r} with the colours exchanged")
+    n = len(phrasings[0])
+    embedder = InstructionEmbedder(None, max_tokens=32, cache_size=4 * n)
+    first, second = pooled(embedder, list(phrasings[0])), pooled(embedder, list(phrasings[1]))  # (n, E) each
+    across = first @ second.T  # (n, n)
+    within = first @ first.T  # (n, n)
+    off_diagonal = ~torch.eye(n, dtype=torch.bool)
+    print(f"{args.split} phrasings of {names[0]} and {names[1]} ({n} each), cosine of pooled embeddings:")
+    print(f"  same phrasing, other colour:       {across.diagonal().mean():.3f}")
+    print(f"  other phrasing, same colour:       {within[off_diagonal].mean():.3f}")
+    print(f"  other phrasing, other colour:      {across[off_diagonal].mean():.3f}")
+
+
+if __name__ == "__main__":
+    main()
