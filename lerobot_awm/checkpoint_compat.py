@@ -97,6 +97,7 @@ ADDED_FIELDS: dict[str, str] = {
     "dit_instruction_conditioning": "False: the instruction reaches the DiT through the vision-language "
                                     "tokens only, as before",
     "vision_instruction_conditioning": "False: the CNN sees the image alone, as before",
+    "vision_instruction_pooling": '"mean": the CNN\'s FiLM reads the mean token embedding, as before',
 }
 
 # Added field whose default is not what files without it meant -> the value such files get. Every new

@@ -13,7 +13,7 @@ from collections import OrderedDict
 from functools import lru_cache
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 logger = logging.getLogger(__name__)
 
@@ -97,3 +97,25 @@ def pool_instruction(tokens: Tensor, valid: Tensor) -> Tensor:
     (B, E), the sentence encoder's own pooling, for the modules that read one vector per instruction."""
     weights = valid.unsqueeze(-1).to(tokens.dtype)  # (B, T, 1)
     return (tokens * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1.0)
+
+
+class AttentionPooling(nn.Module):
+    """One vector per instruction (B, E) as a learned query's attention over its frozen token embeddings.
+
+    The query starts at zero, where the attention is uniform and this is `pool_instruction`'s mean; training
+    can then weight the words that decide the task. In the mean the goal's colour is a small direction beside
+    the phrasing (benchmarks/instruction_similarity.py: the same sentence with the other colour has cosine
+    0.87, two phrasings naming one colour 0.45).
+    """
+
+    def __init__(self, embed_dim: int):
+        super().__init__()
+        self.keys = nn.Linear(embed_dim, embed_dim, bias=False)
+        self.query = nn.Parameter(torch.zeros(embed_dim))
+
+    def forward(self, tokens: Tensor, valid: Tensor) -> Tensor:
+        """tokens: (B, T, E) frozen token embeddings; valid: (B, T). Returns (B, E)."""
+        scores = self.keys(tokens) @ self.query / tokens.shape[-1] ** 0.5  # (B, T)
+        scores = scores.masked_fill(~valid, torch.finfo(scores.dtype).min)
+        weights = scores.softmax(dim=-1) * valid  # (B, T); an instruction without tokens pools to zero
+        return (weights.unsqueeze(-1) * tokens).sum(dim=1)  # (B, E)

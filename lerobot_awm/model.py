@@ -100,6 +100,7 @@ class AWMVLAModel(nn.Module):
             fuser_layers=config.fuser_layers,
             qformer_layers=config.qformer_layers,
             num_queries=config.num_vl_queries,
+            instruction_pooling=config.vision_instruction_pooling,
             **width,
         )
         self.action_head = FlowMatchingDiT(

@@ -9,14 +9,15 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from .language import pool_instruction
+from .language import AttentionPooling, pool_instruction
 from .layers import QFormerBlock, SelfAttentionBlock
 from .vision import MultiCameraEncoder
 
 
 class VisionLanguageEncoder(nn.Module):
     def __init__(self, camera_encoder: MultiCameraEncoder, *, language_dim: int, dim: int, num_heads: int,
-                 mlp_ratio: float, dropout: float, fuser_layers: int, qformer_layers: int, num_queries: int):
+                 mlp_ratio: float, dropout: float, fuser_layers: int, qformer_layers: int, num_queries: int,
+                 instruction_pooling: str):
         super().__init__()
         self.cameras = camera_encoder
         self.language_proj = nn.Sequential(
@@ -35,6 +36,8 @@ class VisionLanguageEncoder(nn.Module):
             if camera_encoder.condition_dim
             else None
         )
+        # None: the FiLM reads the mean token embedding.
+        self.instruction_pool = AttentionPooling(language_dim) if instruction_pooling == "attention" else None
         self.fuser = nn.ModuleList(
             SelfAttentionBlock(dim, num_heads, mlp_ratio, dropout) for _ in range(fuser_layers)
         )
@@ -51,11 +54,10 @@ class VisionLanguageEncoder(nn.Module):
 
         Returns (B, num_queries, D), and with `return_camera_tokens` also the camera tokens (B, Nv, D).
         """
-        condition = (
-            self.instruction_condition(pool_instruction(language, language_mask))  # (B, Dc)
-            if self.instruction_condition is not None
-            else None
-        )
+        condition = None
+        if self.instruction_condition is not None:
+            pool = self.instruction_pool or pool_instruction
+            condition = self.instruction_condition(pool(language, language_mask))  # (B, Dc)
         camera_tokens, keypoint_tokens = self.cameras(images, condition)  # (B, Nv, D), (B, Nk, D) | None
         if keypoint_tokens is not None:
             vision_tokens = torch.cat([camera_tokens, keypoint_tokens], dim=1)  # (B, Nv + Nk, D)

@@ -1,11 +1,12 @@
 """Design options of the policy: spatial-softmax keypoint tokens, observation- and instruction-conditioned
-DiT norms, the instruction-conditioned CNN and the inference noise scale; what each does, and that each adds
-only its own weights (old checkpoints: see test_checkpoint_errors)."""
+DiT norms, the instruction-conditioned CNN and its attention pooling, the inference noise scale; what each
+does, and that each adds only its own weights (old checkpoints: see test_checkpoint_errors)."""
 
 import pytest
 import torch
 from policy_helpers import inference_batch, tiny_config, tiny_policy, training_batch
 
+from lerobot_awm.language import AttentionPooling, pool_instruction
 from lerobot_awm.vision import SpatialKeypoints
 
 
@@ -144,8 +145,38 @@ def test_vision_instruction_conditioning_needs_the_cnn_backbone():
         tokenizer(torch.rand(1, 3, 32, 32))
 
 
+def test_attention_pooling_starts_as_the_mean_and_ignores_padding():
+    tokens = torch.randn(3, 5, 8)  # (B, T, E)
+    valid = torch.tensor([[1, 1, 1, 1, 1], [1, 1, 0, 0, 0], [1, 0, 0, 0, 0]], dtype=torch.bool)
+    pool = AttentionPooling(8)
+    torch.testing.assert_close(pool(tokens, valid), pool_instruction(tokens, valid))
+    torch.nn.init.normal_(pool.query)  # as after training: some words weigh more than others
+    pooled = pool(tokens, valid)
+    assert not torch.allclose(pooled[:2], pool_instruction(tokens, valid)[:2])
+    torch.testing.assert_close(pooled[2], tokens[2, 0])  # one word: itself
+    padded = tokens.clone()
+    padded[~valid] = 100.0
+    torch.testing.assert_close(pool(padded, valid), pooled)
+
+
+def test_attention_pooled_film_reads_the_instruction_and_needs_the_film():
+    policy = tiny_policy(vision_instruction_conditioning=True, vision_instruction_pooling="attention")
+    encoder = policy.model.vl_encoder
+    for film in encoder.cameras.tokenizer.stage_film:
+        torch.nn.init.normal_(film.weight, std=0.5)
+    before = _camera_tokens_for_two_instructions(policy)
+    torch.nn.init.normal_(encoder.instruction_pool.query)  # a different pooling: different camera tokens
+    after = _camera_tokens_for_two_instructions(policy)
+    assert not torch.allclose(before[0], after[0]) and not torch.allclose(after[0], after[1])
+    with pytest.raises(ValueError, match="vision_instruction_pooling.*vision_instruction_conditioning"):
+        tiny_config(vision_instruction_pooling="attention")
+    with pytest.raises(ValueError, match="vision_instruction_pooling.*\"mean\" or \"attention\""):
+        tiny_config(vision_instruction_conditioning=True, vision_instruction_pooling="max")
+
+
 OPTION_WEIGHTS = (
-    "keypoints", "observation_embed", "instruction_embed", "stage_film", "instruction_condition"
+    "keypoints", "observation_embed", "instruction_embed", "stage_film", "instruction_condition",
+    "instruction_pool",
 )
 
 
@@ -155,7 +186,8 @@ def test_the_options_only_add_their_own_weights():
     # observation conditioning is the default
     extended = set(
         tiny_policy(
-            vision_keypoints=2, dit_instruction_conditioning=True, vision_instruction_conditioning=True
+            vision_keypoints=2, dit_instruction_conditioning=True, vision_instruction_conditioning=True,
+            vision_instruction_pooling="attention",
         ).state_dict()
     )
     added = extended - names
@@ -165,7 +197,8 @@ def test_the_options_only_add_their_own_weights():
 
 def test_options_train_infer_and_round_trip(tmp_path):
     policy = tiny_policy(
-        vision_keypoints=2, dit_instruction_conditioning=True, vision_instruction_conditioning=True
+        vision_keypoints=2, dit_instruction_conditioning=True, vision_instruction_conditioning=True,
+        vision_instruction_pooling="attention",
     )
     policy.train()
     loss, info = policy.forward(training_batch(policy.config))
