@@ -2,7 +2,7 @@
 (`novel_objects`): the scripted experts on test scenes, and env speed against the ordinary Meta-World task of
 the same scene. All numbers come from this one run on this machine.
 
-    MUJOCO_GL=egl python benchmarks/bench_goal_choice_objects.py [--episodes 50] [--steps 150] [--tasks a,b]
+    MUJOCO_GL=egl python benchmarks/bench_goal_choice_objects.py [--episodes 50] [--steps 1000] [--tasks a,b]
 
 Rows: per task, the expert's success and "did the other task" over `--episodes` test scenes (lerobot-eval's
 seeds 0..N-1 of `seed_split=eval`), with the training instances and with the held-out ones, and Meta-World's
@@ -74,7 +74,7 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--episodes", type=int, default=50, help="test scenes per task for the experts")
-    parser.add_argument("--steps", type=int, default=150, help="random-action steps per speed measurement")
+    parser.add_argument("--steps", type=int, default=1000, help="random-action steps per speed measurement")
     parser.add_argument(
         "--tasks", default=None, help="comma-separated tasks for the expert rows (default: all of them)"
     )
