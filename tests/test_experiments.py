@@ -22,7 +22,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot_awm import frame_cache
 from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.experiments.__main__ import main as experiments_main
-from lerobot_awm.experiments.report import instruction_pairs, markdown, summary
+from lerobot_awm.experiments.report import comparison, instruction_pairs, markdown, success_matrices, summary
 from lerobot_awm.experiments.runner import ENV_TYPES, ExperimentRunner, cli_environment, data_path
 from lerobot_awm.experiments.spec import load_experiment
 from lerobot_awm.experiments.stats import paired_difference, summarize
@@ -614,6 +614,22 @@ def test_report_command_writes_table_and_chart(tmp_path, capsys):
     assert results_path.with_suffix(".md").read_text().startswith("# tiny")
     assert results_path.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| act |" in capsys.readouterr().out
+
+
+def test_compare_pairs_any_two_rows_on_the_same_seeds_and_scenes(tmp_path, capsys):
+    runner(tmp_path, FakeCLIs()).run()
+    results_path = tmp_path / "results" / "tiny.json"
+    results = json.loads(results_path.read_text())
+    act = success_matrices(results)[("act", "metaworld:reach,push|2|32px", 4)]
+    awm = success_matrices(results)[("awm", "metaworld:reach,push|2|32px", 4)]
+    difference = paired_difference(act["all"], awm["all"])
+    experiments_main(["compare", str(results_path), "act", "awm"])
+    out = capsys.readouterr().out
+    assert f"act - awm: {100 * difference['mean']:+.1f} points" in out
+    counts = " / ".join(str(int(act[task].sum())) for task in ("push", "reach"))
+    assert f"(push / reach): act {counts}, awm " in out
+    with pytest.raises(ValueError, match="'act' and 'diffusion' share no complete"):
+        comparison(results, "act", "diffusion")
 
 
 def test_readme_blocks_are_regenerated_from_the_results_file(tmp_path):

@@ -1,5 +1,5 @@
-"""`run` an experiment (resumable; results, table and chart rewritten after every cell), `report` one, or
-regenerate a README's `readme` blocks from results files."""
+"""`run` an experiment (resumable; results, table and chart rewritten after every cell), `report` one,
+`compare` two of its rows, or regenerate a README's `readme` blocks from results files."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 from lerobot_awm.files import write_text_atomically
 
-from .report import chart, markdown, readme_section
+from .report import chart, comparison, markdown, readme_section
 from .runner import ExperimentRunner
 from .spec import load_experiment
 
@@ -61,6 +61,12 @@ def main(argv: list[str] | None = None) -> None:
     rediagnose.add_argument("--rows", default=None, help="comma-separated row names (default: every row)")
     report = commands.add_parser("report", help="rewrite the table and chart of a results file")
     report.add_argument("results", type=Path)
+    compare = commands.add_parser(
+        "compare", help="paired difference and per-task successes of two rows of a results file"
+    )
+    compare.add_argument("results", type=Path)
+    compare.add_argument("first", help="row name")
+    compare.add_argument("second", help="row name it is compared against, on the same seeds and scenes")
     readme = commands.add_parser("readme", help="regenerate a README's results blocks from results files")
     readme.add_argument("document", type=Path, help="e.g. README.md, with <!-- results: NAME --> blocks")
     readme.add_argument("results", type=Path, nargs="+")
@@ -82,6 +88,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{runner.rediagnose(rows)} cells diagnosed again")
         write_report(runner.results, results_path)
         print(results_path.with_suffix(".md").read_text())
+    elif args.command == "compare":
+        print(comparison(json.loads(args.results.read_text()), args.first, args.second))
     elif args.command == "readme":
         document = args.document.read_text()
         for path in args.results:

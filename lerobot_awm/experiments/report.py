@@ -67,6 +67,35 @@ def summary(results: dict) -> dict:
     return out
 
 
+def comparison(results: dict, first: str, second: str) -> str:
+    """Row `first` against row `second` wherever both are complete: successes per task (summed over seeds)
+    and the paired difference with its interval, for pairs the table's "Δ vs the first row" does not show."""
+    matrices = success_matrices(results)
+    groups = sorted((d, b) for (row, d, b) in matrices if row == first and (second, d, b) in matrices)
+    if not groups:
+        rows = sorted({row for row, _, _ in matrices})
+        raise ValueError(
+            f"compare: rows {first!r} and {second!r} share no complete (dataset, budget); "
+            f"complete rows: {rows}"
+        )
+    lines = []
+    for dataset, budget in groups:
+        ours, theirs = matrices[(first, dataset, budget)], matrices[(second, dataset, budget)]
+        tasks = [task for task in ours if task != "all"]
+        difference = paired_difference(ours["all"], theirs["all"])
+        per_seed = ", ".join(f"{100 * v:+.1f}" for v in difference["per_seed"])
+        scenes = ours[tasks[0]].shape[1]
+        lines += [
+            f"{dataset}, {budget} steps ({difference['seeds']} seeds x {scenes} scenes per task)",
+            f"  successes per task ({' / '.join(tasks)}): {first} "
+            f"{' / '.join(str(int(ours[t].sum())) for t in tasks)}, {second} "
+            f"{' / '.join(str(int(theirs[t].sum())) for t in tasks)}",
+            f"  {first} - {second}: {100 * difference['mean']:+.1f} points {_interval(difference)} "
+            f"(per seed {per_seed}; {METHOD})",
+        ]
+    return "\n".join(lines)
+
+
 def markdown(results: dict) -> str:
     experiment = results["experiment"]
     reference = experiment["rows"][0]["name"]
