@@ -22,7 +22,14 @@ from lerobot.envs.configs import EnvConfig
 from lerobot_awm import frame_cache
 from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.experiments.__main__ import main as experiments_main
-from lerobot_awm.experiments.report import comparison, instruction_pairs, markdown, success_matrices, summary
+from lerobot_awm.experiments.report import (
+    comparison,
+    instruction_pairs,
+    markdown,
+    pooled,
+    success_matrices,
+    summary,
+)
 from lerobot_awm.experiments.runner import ENV_TYPES, ExperimentRunner, cli_environment, data_path
 from lerobot_awm.experiments.spec import load_experiment
 from lerobot_awm.experiments.stats import paired_difference, summarize
@@ -630,6 +637,32 @@ def test_compare_pairs_any_two_rows_on_the_same_seeds_and_scenes(tmp_path, capsy
     assert f"(push / reach): act {counts}, awm " in out
     with pytest.raises(ValueError, match="'act' and 'diffusion' share no complete"):
         comparison(results, "act", "diffusion")
+
+
+def test_compare_pools_more_seeds_run_later_as_their_own_experiment(tmp_path, capsys):
+    first, more = tmp_path / "first", tmp_path / "more"
+    first.mkdir(), more.mkdir()
+    runner(first, FakeCLIs()).run()
+    extra_row = {"name": "awm_here_only", "policy": "awm_vla", "flags": ["--policy.global_alignment=false"]}
+    runner(more, FakeCLIs(), seeds=[3, 4], rows=[*SPEC["rows"], extra_row]).run()
+    results = [json.loads((d / "results" / "tiny.json").read_text()) for d in (first, more)]
+    both = pooled(results)
+    assert both["experiment"]["seeds"] == [0, 1, 2, 3, 4]
+    assert [row["name"] for row in both["experiment"]["rows"]] == ["awm", "act"]  # only rows in every file
+    act = success_matrices(both)[("act", "metaworld:reach,push|2|32px", 4)]
+    awm = success_matrices(both)[("awm", "metaworld:reach,push|2|32px", 4)]
+    assert act["all"].shape == (5, 10)
+    difference = paired_difference(act["all"], awm["all"])
+    first_path, more_path = (str(d / "results" / "tiny.json") for d in (first, more))
+    experiments_main(["compare", first_path, "act", "awm", "--pool", more_path])
+    out = capsys.readouterr().out
+    assert "(5 seeds x 5 scenes per task)" in out
+    assert f"act - awm: {100 * difference['mean']:+.1f} points" in out
+    with pytest.raises(ValueError, match=r"training seeds \[0, 1, 2\] appear in more than one"):
+        pooled([results[0], results[0]])
+    other_scenes = {**results[1], "experiment": {**results[1]["experiment"], "eval_episodes": 6}}
+    with pytest.raises(ValueError, match="has eval_episodes=6, expected 5"):
+        pooled([results[0], other_scenes])
 
 
 def test_readme_blocks_are_regenerated_from_the_results_file(tmp_path):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from lerobot_awm.files import write_text_atomically
 
-from .report import chart, comparison, markdown, readme_section
+from .report import chart, comparison, markdown, pooled, readme_section
 from .runner import ExperimentRunner
 from .spec import load_experiment
 
@@ -67,6 +67,15 @@ def main(argv: list[str] | None = None) -> None:
     compare.add_argument("results", type=Path)
     compare.add_argument("first", help="row name")
     compare.add_argument("second", help="row name it is compared against, on the same seeds and scenes")
+    compare.add_argument(
+        "--pool",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="RESULTS",
+        help="another results file of the same protocol on other training seeds, pooled with the first "
+        "(repeatable)",
+    )
     readme = commands.add_parser("readme", help="regenerate a README's results blocks from results files")
     readme.add_argument("document", type=Path, help="e.g. README.md, with <!-- results: NAME --> blocks")
     readme.add_argument("results", type=Path, nargs="+")
@@ -89,7 +98,8 @@ def main(argv: list[str] | None = None) -> None:
         write_report(runner.results, results_path)
         print(results_path.with_suffix(".md").read_text())
     elif args.command == "compare":
-        print(comparison(json.loads(args.results.read_text()), args.first, args.second))
+        results = pooled([json.loads(path.read_text()) for path in (args.results, *args.pool)])
+        print(comparison(results, args.first, args.second))
     elif args.command == "readme":
         document = args.document.read_text()
         for path in args.results:

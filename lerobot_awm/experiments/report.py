@@ -67,6 +67,47 @@ def summary(results: dict) -> dict:
     return out
 
 
+POOLED_PROTOCOL = ("datasets", "budgets", "batch_size", "eval_episodes", "scenes", "instruction_split")
+
+
+def pooled(results: list[dict]) -> dict:
+    """One results dict from experiments that ran the same protocol on disjoint training seeds (e.g. more
+    seeds of two rows, added later as their own experiment), so that `comparison` bootstraps over all of
+    them. A row is pooled only where every file has it with the same policy and flags."""
+    first = results[0]
+    seeds: list[int] = []
+    cells: dict = {}
+    rows = {row["name"]: row for row in first["experiment"]["rows"]}
+    for other in results:
+        experiment = other["experiment"]
+        for field in POOLED_PROTOCOL:
+            if experiment.get(field) != first["experiment"].get(field):
+                raise ValueError(
+                    f"pool: {experiment['name']!r} has {field}={experiment.get(field)!r}, expected "
+                    f"{first['experiment'].get(field)!r} as in {first['experiment']['name']!r}"
+                )
+        if other["scene_seeds"] != first["scene_seeds"]:
+            raise ValueError(
+                f"pool: {experiment['name']!r} was evaluated on scene_seeds={other['scene_seeds']!r}, "
+                f"expected {first['scene_seeds']!r}"
+            )
+        shared = sorted(set(seeds) & set(experiment["seeds"]))
+        if shared:
+            raise ValueError(f"pool: training seeds {shared} appear in more than one results file")
+        seeds += experiment["seeds"]
+        own = {row["name"]: (row["policy"], row.get("flags")) for row in experiment["rows"]}
+        rows = {
+            name: row for name, row in rows.items() if own.get(name) == (row["policy"], row.get("flags"))
+        }
+        cells |= other["cells"]
+    names = " + ".join(other["experiment"]["name"] for other in results)
+    return {
+        **first,
+        "experiment": {**first["experiment"], "name": names, "seeds": seeds, "rows": list(rows.values())},
+        "cells": {key: cell for key, cell in cells.items() if cell["row"] in rows},
+    }
+
+
 def comparison(results: dict, first: str, second: str) -> str:
     """Row `first` against row `second` wherever both are complete: successes per task (summed over seeds)
     and the paired difference with its interval, for pairs the table's "Δ vs the first row" does not show."""
