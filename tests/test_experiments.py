@@ -660,6 +660,10 @@ def test_compare_pools_more_seeds_run_later_as_their_own_experiment(tmp_path, ca
     assert f"act - awm: {100 * difference['mean']:+.1f} points" in out
     with pytest.raises(ValueError, match=r"training seeds \[0, 1, 2\] appear in more than one"):
         pooled([results[0], results[0]])
+    act_redefined = [{**row, "eval_flags": ["--policy.n_action_steps=4"]} if row["name"] == "act" else row
+                     for row in results[1]["experiment"]["rows"]]
+    redefined = {**results[1], "experiment": {**results[1]["experiment"], "rows": act_redefined}}
+    assert [row["name"] for row in pooled([results[0], redefined])["experiment"]["rows"]] == ["awm"]
     other_scenes = {**results[1], "experiment": {**results[1]["experiment"], "eval_episodes": 6}}
     with pytest.raises(ValueError, match="has eval_episodes=6, expected 5"):
         pooled([results[0], other_scenes])

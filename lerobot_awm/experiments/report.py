@@ -73,7 +73,7 @@ POOLED_PROTOCOL = ("datasets", "budgets", "batch_size", "eval_episodes", "scenes
 def pooled(results: list[dict]) -> dict:
     """One results dict from experiments that ran the same protocol on disjoint training seeds (e.g. more
     seeds of two rows, added later as their own experiment), so that `comparison` bootstraps over all of
-    them. A row is pooled only where every file has it with the same policy and flags."""
+    them. A row is pooled only where every file defines it alike (policy, flags, eval flags, trained_as)."""
     first = results[0]
     seeds: list[int] = []
     cells: dict = {}
@@ -95,10 +95,8 @@ def pooled(results: list[dict]) -> dict:
         if shared:
             raise ValueError(f"pool: training seeds {shared} appear in more than one results file")
         seeds += experiment["seeds"]
-        own = {row["name"]: (row["policy"], row.get("flags")) for row in experiment["rows"]}
-        rows = {
-            name: row for name, row in rows.items() if own.get(name) == (row["policy"], row.get("flags"))
-        }
+        own = {row["name"]: row for row in experiment["rows"]}
+        rows = {name: row for name, row in rows.items() if own.get(name) == row}
         cells |= other["cells"]
     names = " + ".join(other["experiment"]["name"] for other in results)
     return {
