@@ -75,10 +75,10 @@ def pooled(results: list[dict]) -> dict:
     seeds of two rows, added later as their own experiment), so that `comparison` bootstraps over all of
     them. A row is pooled only where every file defines it alike (policy, flags, eval flags, trained_as)."""
     first = results[0]
-    seeds: list[int] = []
-    cells: dict = {}
+    seeds = list(first["experiment"]["seeds"])
+    cells = dict(first["cells"])
     rows = {row["name"]: row for row in first["experiment"]["rows"]}
-    for other in results:
+    for other in results[1:]:
         experiment = other["experiment"]
         for field in POOLED_PROTOCOL:
             if experiment.get(field) != first["experiment"].get(field):
