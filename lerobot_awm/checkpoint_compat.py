@@ -81,6 +81,7 @@ ADDED_FIELDS: dict[str, str] = {
     "rationale_move_threshold": "only read with rationales",
     "image_shift": "0: no augmentation, as before; training-only, so inference never reads it",
     "inference_noise_scale": "1.0: unit noise, as before; inference-only",
+    "inference_candidates": "1: one sample per re-plan, as before; inference-only",
     "vision_keypoints": "0: no keypoint tokens and no keypoint weights, as before",
     "dit_observation_conditioning": "files without it get False (DEFAULTS_BEFORE_FIELD): the DiT's norms "
                                     "read the time only, as before",

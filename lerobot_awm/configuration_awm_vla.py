@@ -99,6 +99,11 @@ class AWMVLAConfig(PreTrainedConfig):
         inference_noise_scale (float): Standard deviation of the noise that sampling starts from at inference;
             below 1 it trades diversity for consistency between consecutive chunks, and 0 samples
             deterministically from the noise mean (a sample near the mode). Training always uses unit noise.
+        inference_candidates (int): Action chunks sampled at each re-plan; above 1 the policy executes the
+            one whose first actions lie closest to what the previous chunk planned for those steps but did not
+            execute (bidirectional decoding's backward coherence), so that consecutive chunks keep one mode of
+            the action distribution. An episode's first chunk is a single sample. Needs n_action_steps <
+            chunk_size; inference costs up to this many times the DiT's passes.
         time_sampling_alpha (float): Alpha of the Beta distribution flow-matching times are drawn from.
         time_sampling_beta (float): Beta of that distribution.
         time_sampling_scale (float): Times are Beta * scale + offset (scale 0.999 keeps them off the data
@@ -201,6 +206,7 @@ class AWMVLAConfig(PreTrainedConfig):
     # Flow matching
     num_inference_steps: int = 4  # Euler steps from noise to actions at inference
     inference_noise_scale: float = 1.0  # Std of the starting noise at inference; 0 = deterministic
+    inference_candidates: int = 1  # Chunks sampled per re-plan; >1 executes the one continuing the last plan
     time_sampling_alpha: float = 1.5  # Beta(alpha, beta) flow-matching time distribution
     time_sampling_beta: float = 1.0  # Beta(alpha, beta) flow-matching time distribution
     time_sampling_scale: float = 0.999  # time = Beta * scale + offset
@@ -351,6 +357,12 @@ class AWMVLAConfig(PreTrainedConfig):
         require(self.image_shift >= 0, "image_shift", "a non-negative number of pixels")
         require(self.num_inference_steps >= 1, "num_inference_steps", "a positive integer")
         require(self.inference_noise_scale >= 0, "inference_noise_scale", "non-negative")
+        require(self.inference_candidates >= 1, "inference_candidates", "a positive integer")
+        require(
+            self.inference_candidates == 1 or self.n_action_steps < self.chunk_size,
+            "inference_candidates",
+            f"1 when n_action_steps = chunk_size = {self.chunk_size} (no planned actions to continue)",
+        )
         require(self.time_sampling_alpha > 0, "time_sampling_alpha", "positive")
         require(self.time_sampling_beta > 0, "time_sampling_beta", "positive")
         require(

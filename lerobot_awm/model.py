@@ -17,6 +17,7 @@ from torch import Tensor, nn
 
 from .alignment import ema_update
 from .augmentation import RandomShift
+from .chunk_selection import most_coherent, take
 from .configuration_awm_vla import AWMVLAConfig
 from .dit import FlowMatchingDiT
 from .inputs import Frames, Observation, read_actions, read_objects, read_observation
@@ -169,37 +170,62 @@ class AWMVLAModel(nn.Module):
         return pool_instruction(*language)
 
     def sample_actions(
-        self, observation: Observation, noise: Tensor | None = None, future_token_offset: Tensor | None = None
+        self,
+        observation: Observation,
+        noise: Tensor | None = None,
+        future_token_offset: Tensor | None = None,
+        planned: Tensor | None = None,
     ) -> ActionSample:
         """An action chunk by `num_inference_steps` Euler steps from `noise`, with what produced it. Reads the
-        current frame only; the target encoder never runs."""
+        current frame only; the target encoder never runs.
+
+        `planned` (B, L, A): what the chunk being executed planned for the steps this one starts with. With
+        `inference_candidates` > 1 the chunk is the most coherent of that many samples (chunk_selection.py);
+        without a plan (an episode's first chunk) it is one sample, as with one candidate.
+        """
         cfg = self.config
         encoder, head = self.inference_modules()
         language = self._language(observation)
         context = encoder(observation.current.images, *language)  # (B, Q, D)
         instruction = self._instruction_summary(language)  # (B, E) | None
-        device = observation.state.device
-        shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
+        batch_size = observation.batch_size
+        candidates = cfg.inference_candidates if planned is not None else 1
+        if candidates > 1:
+            expected = (batch_size, cfg.chunk_size - cfg.n_action_steps, cfg.action_feature.shape[0])
+            if tuple(planned.shape) != expected:
+                raise ValueError(f"awm_vla: `planned` has shape {tuple(planned.shape)}; expected {expected}.")
+            if noise is not None:
+                raise ValueError("awm_vla: pass `noise` or `planned`, not both (candidates draw their own).")
+
+        def per_candidate(tensor: Tensor | None) -> Tensor | None:
+            """(B, ...) -> (B * N, ...): every candidate reads the same observation."""
+            return tensor if tensor is None or candidates == 1 else tensor.repeat_interleave(candidates, 0)
+
+        state, dit_context, instruction = map(per_candidate, (observation.state, context, instruction))
+        broadcast = future_token_offset is not None and future_token_offset.shape[0] != batch_size
+        offset = future_token_offset if broadcast else per_candidate(future_token_offset)  # (1 | B * N, M, D)
+        device = state.device
+        shape = (state.shape[0], cfg.chunk_size, cfg.action_feature.shape[0])
         if noise is None:
             noise = sample_noise(shape, device) * cfg.inference_noise_scale
         elif tuple(noise.shape) != shape:
             raise ValueError(f"awm_vla: `noise` has shape {tuple(noise.shape)}; expected {shape}.")
         activations: list[Tensor] = []
         # A separate world part depends on neither the noise nor the time: once for every step
-        world = (
-            head.world(observation.state, context, future_token_offset, instruction)
-            if head.world_is_separate
-            else None
-        )
+        world = head.world(state, dit_context, offset, instruction) if head.world_is_separate else None
 
         def velocity(x_t: Tensor, time: Tensor) -> Tensor:
-            out = head(observation.state, x_t, time, context, future_token_offset, world=world,
-                       instruction=instruction)
+            out = head(state, x_t, time, dit_context, offset, world=world, instruction=instruction)
             activations.append(out.future_activations)
             return out.velocity
 
-        actions = euler_integrate(velocity, noise.to(device), cfg.num_inference_steps)
-        return ActionSample(actions, activations[-1], context)
+        actions = euler_integrate(velocity, noise.to(device), cfg.num_inference_steps)  # (B * N, T, A)
+        future = activations[-1]  # (B * N, M, D)
+        if candidates > 1:
+            chosen = most_coherent(actions.unflatten(0, (batch_size, candidates)), planned)  # (B,)
+            actions = take(actions.unflatten(0, (batch_size, candidates)), chosen)  # (B, T, A)
+            future = take(future.unflatten(0, (batch_size, candidates)), chosen)  # (B, M, D)
+        return ActionSample(actions, future, context)
 
     def compute_loss(self, batch: dict) -> tuple[Tensor, dict[str, float]]:
         """Flow matching plus the alignment losses, combined by the loss weighting.

@@ -72,6 +72,7 @@ class AWMVLAPolicy(PreTrainedPolicy):
 
     def reset(self) -> None:
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
+        self._planned_actions: Tensor | None = None  # (B, chunk - n, A): the chunk's actions not executed
         if self._rationale_log is not None:
             self._rationale_log.new_episode()
 
@@ -84,8 +85,10 @@ class AWMVLAPolicy(PreTrainedPolicy):
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         self.eval()
         if self.needs_new_chunk:
-            chunk = self.predict_action_chunk(batch, **kwargs)[:, : self.config.n_action_steps]  # (B, n, A)
-            self._action_queue.extend(chunk.transpose(0, 1))
+            chunk = self.predict_action_chunk(batch, planned=self._planned_actions, **kwargs)  # (B, T, A)
+            executed = self.config.n_action_steps
+            self._planned_actions = chunk[:, executed:]
+            self._action_queue.extend(chunk[:, :executed].transpose(0, 1))
         return self._action_queue.popleft()
 
     @torch.no_grad()
@@ -94,6 +97,7 @@ class AWMVLAPolicy(PreTrainedPolicy):
         batch: dict[str, Tensor],
         noise: Tensor | None = None,
         future_token_offset: Tensor | None = None,
+        planned: Tensor | None = None,
         **kwargs,
     ) -> Tensor:
         """Sample an action chunk (B, chunk_size, action_dim) with `num_inference_steps` Euler steps.
@@ -101,10 +105,12 @@ class AWMVLAPolicy(PreTrainedPolicy):
         Reads only the current frame: a time axis, if present, is cut to its first entry, and the target
         encoder never runs. `future_token_offset` (1 or B, M, D) is added to the future-token activations
         at the alignment layer (an intervention on the world model's prediction: what the actions owe to it).
+        `planned` (B, chunk_size - n_action_steps, A), the previous chunk's actions not executed, picks the
+        most coherent of `inference_candidates` samples (`select_action` passes it).
         """
         self.eval()
         observation = read_observation(batch, self.config, need_future=False)
-        sample = self.model.sample_actions(observation, noise, future_token_offset)
+        sample = self.model.sample_actions(observation, noise, future_token_offset, planned)
         self._last_future_activations = sample.future_activations
         self._last_rationale = None
         if self.explains and self._rationale_log is not None:

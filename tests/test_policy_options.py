@@ -1,11 +1,13 @@
 """Design options of the policy: spatial-softmax keypoint tokens, observation- and instruction-conditioned
-DiT norms, the instruction-conditioned CNN and its attention pooling, the inference noise scale; what each
-does, and that each adds only its own weights (old checkpoints: see test_checkpoint_errors)."""
+DiT norms, the instruction-conditioned CNN and its attention pooling, the inference noise scale, coherent
+chunk selection; what each does, and that each adds only its own weights (old checkpoints: see
+test_checkpoint_errors)."""
 
 import pytest
 import torch
 from policy_helpers import inference_batch, tiny_config, tiny_policy, training_batch
 
+from lerobot_awm.chunk_selection import most_coherent
 from lerobot_awm.language import AttentionPooling, pool_instruction
 from lerobot_awm.vision import SpatialKeypoints
 
@@ -232,6 +234,56 @@ def test_zero_inference_noise_samples_deterministically():
     assert not torch.equal(
         stochastic.predict_action_chunk(observation), stochastic.predict_action_chunk(observation)
     )
+
+
+def test_most_coherent_picks_each_elements_candidate_closest_to_its_plan():
+    planned = torch.randn(2, 3, 4)  # (B, L, A)
+    candidates = torch.randn(2, 5, 6, 4) * 3  # (B, N, T, A)
+    candidates[0, 3, :3] = planned[0] + 0.01
+    candidates[1, 1, :3] = planned[1] - 0.01
+    candidates[1, 4, 3:] = planned[1]  # the steps after the plan are not what is compared
+    assert most_coherent(candidates, planned).tolist() == [3, 1]
+    with pytest.raises(ValueError, match="L <= T"):
+        most_coherent(candidates, torch.randn(2, 7, 4))
+
+
+def test_candidates_continue_the_plan_more_closely_than_one_sample():
+    """Of 8 candidates the kept chunk starts nearer the previous chunk's unexecuted actions than one sample
+    does, on the same weights and observations."""
+    observation = inference_batch(tiny_config())
+    one, eight = tiny_policy().eval(), tiny_policy(inference_candidates=8).eval()
+    distances = {1: [], 8: []}
+    for seed in range(10):
+        for candidates, policy in ((1, one), (8, eight)):
+            torch.manual_seed(seed)
+            first = policy.predict_action_chunk(observation)  # (B, T, A)
+            planned = first[:, policy.config.n_action_steps :]
+            second = policy.predict_action_chunk(observation, planned=planned)
+            distances[candidates].append((second[:, : planned.shape[1]] - planned).pow(2).mean().item())
+            assert policy.last_future_activations.shape[0] == first.shape[0]
+    assert sum(distances[8]) < 0.5 * sum(distances[1])
+
+
+def test_select_action_hands_each_chunk_the_plan_of_the_last_and_reset_forgets_it():
+    policy = tiny_policy(inference_candidates=4).eval()
+    observation = inference_batch(policy.config)
+    executed = policy.config.n_action_steps
+    torch.manual_seed(3)
+    first = policy.predict_action_chunk(observation)
+    second = policy.predict_action_chunk(observation, planned=first[:, executed:])
+    unplanned = policy.predict_action_chunk(observation)
+    policy.reset()
+    torch.manual_seed(3)
+    acted = torch.stack([policy.select_action(observation) for _ in range(2 * executed)], dim=1)
+    torch.testing.assert_close(acted, torch.cat([first[:, :executed], second[:, :executed]], dim=1))
+    policy.reset()  # a new episode's first chunk is one sample, as without candidates
+    torch.testing.assert_close(policy.select_action(observation), unplanned[:, 0])
+    with pytest.raises(ValueError, match="`planned` has shape"):
+        policy.predict_action_chunk(observation, planned=first)
+    with pytest.raises(ValueError, match="inference_candidates"):
+        tiny_config(inference_candidates=0)
+    with pytest.raises(ValueError, match="inference_candidates"):
+        tiny_config(inference_candidates=2, n_action_steps=4, chunk_size=4)
 
 
 @pytest.mark.parametrize("context", ["future_tokens", "future_sequence"])
