@@ -222,8 +222,9 @@ class AWMVLAModel(nn.Module):
         actions = euler_integrate(velocity, noise.to(device), cfg.num_inference_steps)  # (B * N, T, A)
         future = activations[-1]  # (B * N, M, D)
         if candidates > 1:
-            chosen = most_coherent(actions.unflatten(0, (batch_size, candidates)), planned)  # (B,)
-            actions = take(actions.unflatten(0, (batch_size, candidates)), chosen)  # (B, T, A)
+            actions = actions.unflatten(0, (batch_size, candidates))  # (B, N, T, A)
+            chosen = most_coherent(actions, planned)  # (B,)
+            actions = take(actions, chosen)  # (B, T, A)
             future = take(future.unflatten(0, (batch_size, candidates)), chosen)  # (B, M, D)
         return ActionSample(actions, future, context)
 
