@@ -83,6 +83,7 @@ ADDED_FIELDS: dict[str, str] = {
     "inference_noise_scale": "1.0: unit noise, as before; inference-only",
     "inference_candidates": "1: one sample per re-plan, as before; inference-only",
     "vision_keypoints": "0: no keypoint tokens and no keypoint weights, as before",
+    "cnn_stage_blocks": "0: the CNN is its stages alone, with no residual-block weights, as before",
     "dit_observation_conditioning": "files without it get False (DEFAULTS_BEFORE_FIELD): the DiT's norms "
                                     "read the time only, as before",
     "future_padding": '"mask": frames whose future lies past the episode end had no alignment target, as '

@@ -48,6 +48,10 @@ class AWMVLAConfig(PreTrainedConfig):
             vision_backbone="pretrained".
         cnn_channels (tuple[int, ...]): Output channels of the CNN stages (the first stage is a stride-4
             patchify convolution).
+        cnn_stage_blocks (int): Residual blocks (two 3x3 convolutions, the second norm zero-initialised so
+            each block starts as the identity) after every CNN stage: depth at each resolution without more
+            tokens, since the three-layer CNN sees a 28 px neighbourhood per token (a ResNet-18's layers see
+            the whole frame); 0 = none.
         vision_keypoints (int): Spatial-softmax keypoints per camera (robomimic, Diffusion Policy), each an
             extra vision token carrying a continuous image position, read from the CNN's last stage input;
             0 = none.
@@ -178,6 +182,7 @@ class AWMVLAConfig(PreTrainedConfig):
     vision_backbone: str = "cnn"  # "cnn" (trained from scratch) or "pretrained" (transformers vision model)
     pretrained_vision_model: str | None = None  # Hub id or local path used when vision_backbone="pretrained"
     cnn_channels: tuple[int, ...] = (32, 64, 128)  # CNN stage widths; stage 1 is a stride-4 patchify conv
+    cnn_stage_blocks: int = 0  # Residual 3x3 conv blocks after every CNN stage (CNN only); 0 = none
     vision_keypoints: int = 0  # Spatial-softmax keypoint tokens per camera (CNN only); 0 = none
     vision_instruction_conditioning: bool = False  # CNN stages FiLM-modulated by the pooled instruction
     vision_instruction_pooling: str = "mean"  # How that FiLM pools the instruction: "mean" or "attention"
@@ -331,6 +336,12 @@ class AWMVLAConfig(PreTrainedConfig):
             '"observation" or "future_sequence" unless a cross-attention block (an even one, from 0) '
             f"follows alignment_layer={self.alignment_layer} among dit_layers={self.dit_layers} "
             '("future_tokens" reads the future tokens only by cross-attention)',
+        )
+        require(self.cnn_stage_blocks >= 0, "cnn_stage_blocks", "a non-negative number of blocks")
+        require(
+            self.cnn_stage_blocks == 0 or self.vision_backbone == "cnn",
+            "cnn_stage_blocks",
+            '0 with vision_backbone="pretrained" (the blocks belong to the CNN)',
         )
         require(self.vision_keypoints >= 0, "vision_keypoints", "a non-negative number of keypoints")
         require(

@@ -26,6 +26,7 @@ ENCODER_FIELDS = (
     "vision_backbone",
     "pretrained_vision_model",
     "cnn_channels",
+    "cnn_stage_blocks",
     "vision_keypoints",
     "image_resize_shape",
     "hidden_dim",

@@ -85,6 +85,7 @@ class AWMVLAModel(nn.Module):
             backbone=config.vision_backbone,
             pretrained_name=config.pretrained_vision_model,
             cnn_channels=config.cnn_channels,
+            cnn_stage_blocks=config.cnn_stage_blocks,
             out_dim=config.hidden_dim,
             num_keypoints=config.vision_keypoints,
             condition_dim=config.hidden_dim if config.vision_instruction_conditioning else 0,

@@ -36,8 +36,28 @@ class SpatialKeypoints(nn.Module):
         return self.coordinates_proj(self.softmax(features)) + self.keypoint_embed
 
 
+class ResidualConvBlock(nn.Module):
+    """x + norm(conv(GELU(norm(conv(x))))), at the same resolution and width.
+
+    The second norm's scale starts at zero (ResNet's zero-gamma), so a CNN with blocks starts as the CNN
+    without them and the blocks grow in only as far as the loss asks.
+    """
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.residual = nn.Sequential(
+            nn.Conv2d(channels, channels, kernel_size=3, padding=1), nn.GroupNorm(1, channels), nn.GELU(),
+            nn.Conv2d(channels, channels, kernel_size=3, padding=1), nn.GroupNorm(1, channels),
+        )
+        nn.init.zeros_(self.residual[-1].weight)
+
+    def forward(self, x: Tensor) -> Tensor:  # (N, C, h, w) -> (N, C, h, w)
+        return x + self.residual(x)
+
+
 class ConvTokenizer(nn.Module):
-    """Small CNN trained from scratch: a stride-4 patchify stem, then stride-2 conv stages.
+    """Small CNN trained from scratch: a stride-4 patchify stem, then stride-2 conv stages, each stage
+    optionally followed by `blocks_per_stage` residual blocks.
 
     Cheap on purpose: the EMA target runs it again on the future frame, so its cost is what global
     alignment adds to a training step. With `num_keypoints`, spatial-softmax keypoints read the input of the
@@ -45,7 +65,8 @@ class ConvTokenizer(nn.Module):
     """
 
     def __init__(self, channels: tuple[int, ...], out_dim: int, num_keypoints: int = 0,
-                 image_shape: tuple[int, int] | None = None, condition_dim: int = 0):
+                 image_shape: tuple[int, int] | None = None, condition_dim: int = 0,
+                 blocks_per_stage: int = 0):
         super().__init__()
         layers: list[nn.Module] = [
             nn.Conv2d(3, channels[0], kernel_size=4, stride=4), nn.GroupNorm(1, channels[0]), nn.GELU()
@@ -55,6 +76,10 @@ class ConvTokenizer(nn.Module):
                 nn.Conv2d(c_in, c_out, kernel_size=3, stride=2, padding=1), nn.GroupNorm(1, c_out), nn.GELU()
             ]
         self.body = nn.Sequential(*layers)
+        # Empty Sequentials (the identity, no weights) without blocks, so such checkpoints load unchanged.
+        self.stage_blocks = nn.ModuleList(
+            nn.Sequential(*(ResidualConvBlock(c) for _ in range(blocks_per_stage))) for c in channels
+        )
         self.proj = nn.Conv2d(channels[-1], out_dim, kernel_size=1)
         # One FiLM per stage, zero-initialised so that the conditioned CNN starts as the plain one.
         self.stage_film = None
@@ -93,12 +118,16 @@ class ConvTokenizer(nn.Module):
 
     def _run_body(self, x: Tensor, start: int, stop: int, condition: Tensor | None) -> Tensor:
         """Layers [start, stop) of the body; each stage's normalised features are scaled and shifted by its
-        FiLM of the condition (every stage is conv, norm, GELU)."""
+        FiLM of the condition, and its output goes through its residual blocks (every stage is conv, norm,
+        GELU)."""
         for index in range(start, stop):
             x = self.body[index](x)
+            stage = index // 3
             if self.stage_film is not None and isinstance(self.body[index], nn.GroupNorm):
-                scale, shift = self.stage_film[index // 3](condition).chunk(2, dim=-1)  # (N, C) each
+                scale, shift = self.stage_film[stage](condition).chunk(2, dim=-1)  # (N, C) each
                 x = x * (1.0 + scale[:, :, None, None]) + shift[:, :, None, None]
+            if index % 3 == 2:
+                x = self.stage_blocks[stage](x)
         return x
 
     def grid_shape(self, image_shape: tuple[int, int]) -> tuple[int, int]:
@@ -164,14 +193,14 @@ class MultiCameraEncoder(nn.Module):
 
     def __init__(self, *, camera_keys: list[str], image_shape: tuple[int, int], backbone: str,
                  pretrained_name: str | None, cnn_channels: tuple[int, ...], out_dim: int,
-                 num_keypoints: int = 0, condition_dim: int = 0):
+                 num_keypoints: int = 0, condition_dim: int = 0, cnn_stage_blocks: int = 0):
         super().__init__()
         self.camera_keys = list(camera_keys)
         self.image_shape = tuple(image_shape)  # (H, W) the tokenizer sees
         self.condition_dim = condition_dim
         if backbone == "cnn":
             self.tokenizer: nn.Module = ConvTokenizer(
-                tuple(cnn_channels), out_dim, num_keypoints, self.image_shape, condition_dim
+                tuple(cnn_channels), out_dim, num_keypoints, self.image_shape, condition_dim, cnn_stage_blocks
             )
         else:
             self.tokenizer = PretrainedTokenizer(pretrained_name, out_dim)

@@ -1,7 +1,7 @@
-"""Design options of the policy: spatial-softmax keypoint tokens, observation- and instruction-conditioned
-DiT norms, the instruction-conditioned CNN and its attention pooling, the inference noise scale, coherent
-chunk selection; what each does, and that each adds only its own weights (old checkpoints: see
-test_checkpoint_errors)."""
+"""Design options of the policy: spatial-softmax keypoint tokens, the CNN's residual blocks, observation- and
+instruction-conditioned DiT norms, the instruction-conditioned CNN and its attention pooling, the inference
+noise scale, coherent chunk selection; what each does, and that each adds only its own weights (old
+checkpoints: see test_checkpoint_errors)."""
 
 import pytest
 import torch
@@ -44,6 +44,44 @@ def test_keypoint_tokens_reach_the_fuser_but_not_the_camera_grid():
     policy.forward(training_batch(policy.config, seed=1))[0].backward()
     heatmap_grad = policy.model.vl_encoder.cameras.tokenizer.keypoints.softmax.nets.weight.grad
     assert heatmap_grad is not None and heatmap_grad.abs().sum() > 0
+
+
+def _camera_grid(policy) -> torch.Tensor:
+    images = {"observation.image": torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(0))}
+    return policy.model.vl_encoder.cameras(images).grid
+
+
+def test_residual_blocks_start_as_the_cnn_without_them_and_then_learn():
+    plain = tiny_policy()
+    deeper = tiny_policy(cnn_stage_blocks=2)
+    blocks = deeper.model.vl_encoder.cameras.tokenizer.stage_blocks
+    assert [len(stage) for stage in blocks] == [2] * len(deeper.config.cnn_channels)
+    missing, unexpected = deeper.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all("stage_blocks" in n for n in missing)
+    # Zero-initialised last norms: each block is the identity until trained.
+    grid = _camera_grid(deeper)
+    torch.testing.assert_close(grid, _camera_grid(plain))
+    assert grid.shape[1] == deeper.model.vl_encoder.cameras.tokens_per_camera  # the same token grid
+
+    deeper.train()
+    optimizer = torch.optim.SGD(deeper.get_optim_params(), lr=0.1)
+    # The DiT's adaLN-Zero gates pass no gradient to the encoder on the first step; on the second the
+    # zero scales open, on the third the gradient reaches the blocks' first convolutions.
+    for seed in range(3):
+        optimizer.zero_grad(set_to_none=True)
+        deeper.forward(training_batch(deeper.config, seed=seed))[0].backward()
+        optimizer.step()
+    for stage in blocks:
+        first_conv = stage[0].residual[0].weight.grad
+        assert first_conv is not None and first_conv.abs().sum() > 0
+    assert not torch.allclose(_camera_grid(deeper), _camera_grid(plain))
+
+
+def test_residual_blocks_need_the_cnn_backbone():
+    with pytest.raises(ValueError, match="cnn_stage_blocks"):
+        tiny_config(cnn_stage_blocks=1, vision_backbone="pretrained", pretrained_vision_model="x")
+    with pytest.raises(ValueError, match="cnn_stage_blocks"):
+        tiny_config(cnn_stage_blocks=-1)
 
 
 def _random_modulation(head) -> None:
@@ -178,7 +216,7 @@ def test_attention_pooled_film_reads_the_instruction_and_needs_the_film():
 
 OPTION_WEIGHTS = (
     "keypoints", "observation_embed", "instruction_embed", "stage_film", "instruction_condition",
-    "instruction_pool",
+    "instruction_pool", "stage_blocks",
 )
 
 
@@ -189,7 +227,7 @@ def test_the_options_only_add_their_own_weights():
     extended = set(
         tiny_policy(
             vision_keypoints=2, dit_instruction_conditioning=True, vision_instruction_conditioning=True,
-            vision_instruction_pooling="attention",
+            vision_instruction_pooling="attention", cnn_stage_blocks=1,
         ).state_dict()
     )
     added = extended - names
@@ -200,7 +238,7 @@ def test_the_options_only_add_their_own_weights():
 def test_options_train_infer_and_round_trip(tmp_path):
     policy = tiny_policy(
         vision_keypoints=2, dit_instruction_conditioning=True, vision_instruction_conditioning=True,
-        vision_instruction_pooling="attention",
+        vision_instruction_pooling="attention", cnn_stage_blocks=1,
     )
     policy.train()
     loss, info = policy.forward(training_batch(policy.config))
