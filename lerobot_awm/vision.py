@@ -9,6 +9,8 @@ import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.diffusion.modeling_diffusion import SpatialSoftmax
 from torch import Tensor, nn
 
+LAYERS_PER_STAGE = 3  # every ConvTokenizer stage is conv, GroupNorm, GELU
+
 
 class TokenLayout(NamedTuple):
     """How `MultiCameraEncoder` lays out its output: cameras in order, each a row-major token grid."""
@@ -89,8 +91,8 @@ class ConvTokenizer(nn.Module):
                 nn.init.zeros_(film.weight)
                 nn.init.zeros_(film.bias)
         # Keypoints read the body after this many layers: the last stage's input (the stem's output when the
-        # stem is the only stage). Each stage is conv, norm, GELU.
-        self.keypoint_depth = max(len(self.body) - 3, 3)
+        # stem is the only stage).
+        self.keypoint_depth = max(len(self.body) - LAYERS_PER_STAGE, LAYERS_PER_STAGE)
         self.keypoints = None
         if num_keypoints:
             with torch.no_grad():
@@ -122,11 +124,11 @@ class ConvTokenizer(nn.Module):
         GELU)."""
         for index in range(start, stop):
             x = self.body[index](x)
-            stage = index // 3
+            stage = index // LAYERS_PER_STAGE
             if self.stage_film is not None and isinstance(self.body[index], nn.GroupNorm):
                 scale, shift = self.stage_film[stage](condition).chunk(2, dim=-1)  # (N, C) each
                 x = x * (1.0 + scale[:, :, None, None]) + shift[:, :, None, None]
-            if index % 3 == 2:
+            if index % LAYERS_PER_STAGE == LAYERS_PER_STAGE - 1:  # the stage's last layer
                 x = self.stage_blocks[stage](x)
         return x
 
