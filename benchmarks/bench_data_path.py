@@ -30,7 +30,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from lerobot_awm import frame_cache
+from lerobot_awm.utils import frame_cache
 
 BIN = Path(sys.executable).parent
 POLICIES = {

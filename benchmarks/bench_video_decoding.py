@@ -27,7 +27,7 @@ from pathlib import Path
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_awm import frame_cache
+from lerobot_awm.utils import frame_cache
 
 TASK = "metaworld:button-press-topdown"
 

@@ -21,10 +21,10 @@ import torch
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
-from lerobot_awm.configuration_awm_vla import camera_name
 from lerobot_awm.envs.suites import parse_suite_spec
-from lerobot_awm.explain import policy_batch
-from lerobot_awm.files import write_json_atomically
+from lerobot_awm.policy.configuration_awm_vla import camera_name
+from lerobot_awm.tools.explain import policy_batch
+from lerobot_awm.utils.files import write_json_atomically
 
 
 def rounded(position: np.ndarray) -> list[float]:

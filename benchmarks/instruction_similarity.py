@@ -19,7 +19,7 @@ import re
 import torch
 
 from lerobot_awm.envs.metaworld.tasks import TASKS
-from lerobot_awm.language import InstructionEmbedder, pool_instruction
+from lerobot_awm.policy.components.language import InstructionEmbedder, pool_instruction
 
 
 def pooled(embedder: InstructionEmbedder, texts: list[str]) -> torch.Tensor:

@@ -24,9 +24,9 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 from lerobot.policies.factory import make_pre_post_processors
 
 from lerobot_awm import AWMVLAPolicy
-from lerobot_awm.files import write_json_atomically
-from lerobot_awm.loss_weighting import gradient_cosines, loss_gradients, mgda_weights
-from lerobot_awm.mgda import NORMALIZATIONS
+from lerobot_awm.policy.components.mgda import NORMALIZATIONS
+from lerobot_awm.policy.loss_weighting import gradient_cosines, loss_gradients, mgda_weights
+from lerobot_awm.utils.files import write_json_atomically
 
 
 def capture_training_pass(policy: AWMVLAPolicy, batch: dict) -> dict:

@@ -28,8 +28,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 from lerobot.policies.factory import make_pre_post_processors
 
 from lerobot_awm import AWMVLAPolicy
-from lerobot_awm.files import write_json_atomically
-from lerobot_awm.inputs import read_observation
+from lerobot_awm.policy.inputs import read_observation
+from lerobot_awm.utils.files import write_json_atomically
 
 FIXED_INSTRUCTION = "do the task"
 

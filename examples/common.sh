@@ -2,7 +2,7 @@
 # (lerobot_awm.experiments runs the same CLIs for side-by-side comparisons).
 # Knobs (environment variables): TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, SIZE, OUT.
 export HF_HUB_OFFLINE=1 MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=disabled
-# Datasets are read through lerobot_awm's in-memory frame table (lerobot_awm/frame_cache.py).
+# Datasets are read through lerobot_awm's in-memory frame table (lerobot_awm/utils/frame_cache.py).
 export LEROBOT_AWM_FRAME_CACHE="${LEROBOT_AWM_FRAME_CACHE:-1}"
 TASK="${TASK:-button-press-topdown}"
 EPISODES="${EPISODES:-30}"

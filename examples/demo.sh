@@ -46,7 +46,7 @@ ls "$OUT/eval/rationales" | head -3
 echo "== 5/6 rationales checked against the real future in 2 closed-loop episodes, drawn on rollout frames (~2 min)"
 start=$SECONDS
 rm -rf "$EXPLAIN"
-$PY -m lerobot_awm.explain --policy-path "$OUT/train/checkpoints/last/pretrained_model" \
+$PY -m lerobot_awm.tools.explain --policy-path "$OUT/train/checkpoints/last/pretrained_model" \
     --suite "metaworld:$TASK" --episodes 2 --out "$EXPLAIN"
 $PY - "$EXPLAIN/rationales_000.json" <<'PYEOF'
 import json, sys
@@ -63,7 +63,7 @@ if [ ! -f "$HELDOUT/meta/info.json" ]; then
     $PY -m lerobot_awm.envs.recording --suite "metaworld:$TASK" --episodes-per-task 10 --seed 1000 \
         --root "$HELDOUT" --repo-id "local/awm_heldout_$TASK" --render-size "$SIZE"
 fi
-$PY -m lerobot_awm.diagnose --policy-path "$OUT/train/checkpoints/last/pretrained_model" \
+$PY -m lerobot_awm.tools.diagnose --policy-path "$OUT/train/checkpoints/last/pretrained_model" \
     --dataset-root "$HELDOUT" --frames 512 --out "$OUT/diagnose.json"
 took diagnosis "$start"
 

@@ -1,12 +1,10 @@
 """AWM-VLA for LeRobot: the `awm_vla` policy type and the `awm_*` simulator env types."""
 
-from . import (
-    envs,  # noqa: F401  (registers the env types)
-    frame_cache,
-)
-from .configuration_awm_vla import AWMVLAConfig
-from .modeling_awm_vla import AWMVLAPolicy
-from .processor_awm_vla import make_awm_vla_pre_post_processors
+from lerobot_awm import envs  # noqa: F401  (registers the env types)
+from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig
+from lerobot_awm.policy.modeling_awm_vla import AWMVLAPolicy
+from lerobot_awm.policy.processor_awm_vla import make_awm_vla_pre_post_processors
+from lerobot_awm.utils import frame_cache
 
 __all__ = ["AWMVLAConfig", "AWMVLAPolicy", "make_awm_vla_pre_post_processors"]
 

@@ -8,8 +8,17 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from policy_helpers import IMAGE, add_objects, tiny_object_policy, tiny_policy, training_batch
 
-from lerobot_awm.alignment import TargetCentering, masked_cosine_alignment, pool_targets, target_spread
-from lerobot_awm.object_alignment import IDENTITY_SHARE, POSITION_BANDWIDTHS, FixedObjectEmbedding
+from lerobot_awm.policy.components.alignment import (
+    TargetCentering,
+    masked_cosine_alignment,
+    pool_targets,
+    target_spread,
+)
+from lerobot_awm.policy.components.object_alignment import (
+    IDENTITY_SHARE,
+    POSITION_BANDWIDTHS,
+    FixedObjectEmbedding,
+)
 
 
 def test_centering_starts_at_the_first_batch_mean_then_follows_valid_samples_only():
@@ -123,7 +132,7 @@ def test_forward_logs_the_collapse_monitors(source):
 def test_readout_report_scores_perfect_static_and_mean_predictions():
     import numpy as np
 
-    from lerobot_awm.metrics import readout_report
+    from lerobot_awm.tools.metrics import readout_report
 
     rng = np.random.default_rng(0)
     now = rng.uniform(-0.3, 0.3, size=(50, 2, 3))
@@ -147,7 +156,7 @@ def test_readout_report_scores_perfect_static_and_mean_predictions():
 def test_position_probe_reads_positions_that_the_features_hold_and_not_others():
     import numpy as np
 
-    from lerobot_awm.metrics import position_probe
+    from lerobot_awm.tools.metrics import position_probe
 
     rng = np.random.default_rng(0)
     episodes = np.repeat(np.arange(20), 10)  # 20 episodes of 10 frames
@@ -167,7 +176,7 @@ def test_position_probe_reads_positions_that_the_features_hold_and_not_others():
 def test_token_probe_reads_motion_from_features_that_hold_it_and_not_from_features_that_see_the_present():
     import numpy as np
 
-    from lerobot_awm.metrics import token_probe
+    from lerobot_awm.tools.metrics import token_probe
 
     rng = np.random.default_rng(1)
     episodes = np.repeat(np.arange(20), 10)

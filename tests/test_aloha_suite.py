@@ -25,7 +25,7 @@ from lerobot_awm.envs.aloha.env import AlohaEnv
 from lerobot_awm.envs.aloha.expert import AlohaExpert
 from lerobot_awm.envs.aloha.tasks import NUM_SLOTS, SUITE, TASKS
 from lerobot_awm.envs.suites import SEEDS_PER_SPLIT, get_suite, sim_seed
-from lerobot_awm.objects import OBJECT_VOCABULARY
+from lerobot_awm.policy.objects import OBJECT_VOCABULARY
 
 resolve_tasks = SUITE.resolve_tasks
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 from policy_helpers import inference_batch, tiny_policy, training_batch
 
-from lerobot_awm.augmentation import RandomShift
+from lerobot_awm.policy.components.augmentation import RandomShift
 
 
 def padded_crops(image: torch.Tensor, pad: int) -> list[torch.Tensor]:

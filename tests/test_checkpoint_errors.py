@@ -12,8 +12,9 @@ from policy_helpers import inference_batch, tiny_policy, training_batch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from lerobot_awm import AWMVLAConfig, AWMVLAPolicy, checkpoint_compat, make_awm_vla_pre_post_processors
-from lerobot_awm.checkpoint_compat import DIGEST_KEY, CheckpointError
+from lerobot_awm import AWMVLAConfig, AWMVLAPolicy, make_awm_vla_pre_post_processors
+from lerobot_awm.policy import checkpoints as checkpoint_compat
+from lerobot_awm.policy.checkpoints import DIGEST_KEY, CheckpointError
 
 
 @pytest.fixture(scope="module")
@@ -180,7 +181,7 @@ def test_fields_added_since_an_older_version_take_their_documented_values(tmp_pa
     old = tiny_policy(**checkpoint_compat.DEFAULTS_BEFORE_FIELD).eval()
     old.save_pretrained(tmp_path)
     edit_config(tmp_path, lambda c: [c.pop(k) for k in checkpoint_compat.ADDED_FIELDS])
-    with caplog.at_level(logging.WARNING, logger="lerobot_awm.checkpoint_compat"):
+    with caplog.at_level(logging.WARNING, logger="lerobot_awm.policy.checkpoints"):
         loaded = AWMVLAPolicy.from_pretrained(tmp_path)
     assert "written by an older plugin version" in caplog.text and "mgda_normalization" in caplog.text
     defaults = AWMVLAConfig(device="cpu")

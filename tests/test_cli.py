@@ -84,7 +84,7 @@ def test_lerobot_train_then_lerobot_eval_end_to_end(tmp_path):
         "--steps=3", "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1",
         "--wandb.enable=false", *TINY_POLICY_FLAGS,
     ], cwd=tmp_path)
-    from lerobot_awm.training_plot import parse_training_log
+    from lerobot_awm.tools.training_plot import parse_training_log
 
     logged = parse_training_log(trained.stdout + trained.stderr)  # every sub-loss and weight, as numbers
     for name in ("loss", "loss_fm", "loss_align", "weight_fm", "weight_align", "align_cosine"):
@@ -129,7 +129,7 @@ def test_building_an_env_picks_egl_before_mujoco_is_imported(fresh_process):
 
 def test_factory_resolves_config_policy_and_processors(fresh_process):
     assert fresh_process["factory"] == [
-        "AWMVLAConfig", "AWMVLAPolicy", "lerobot_awm.modeling_awm_vla", "policy_preprocessor",
+        "AWMVLAConfig", "AWMVLAPolicy", "lerobot_awm.policy.modeling_awm_vla", "policy_preprocessor",
         "policy_postprocessor",
     ]
 

@@ -66,8 +66,8 @@ def _train_all_modes(accelerator) -> dict:
     from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
     from policy_helpers import IMAGE, tiny_policy, training_batch
 
-    import lerobot_awm.loss_weighting as weighting_module
-    import lerobot_awm.objectives as objectives
+    import lerobot_awm.policy.loss_weighting as weighting_module
+    import lerobot_awm.policy.objectives as objectives
 
     rank, world = accelerator.process_index, accelerator.num_processes
     per_process = GLOBAL_BATCH // world
@@ -149,7 +149,7 @@ def _worker(out_dir: Path) -> None:
 
 def _cli_observer(out_dir: Path, train_args: list[str]) -> None:
     """Run lerobot-train unchanged, recording what each process's policy holds after every update()."""
-    import lerobot_awm.modeling_awm_vla as modeling
+    import lerobot_awm.policy.modeling_awm_vla as modeling
 
     rank = int(os.environ.get("RANK", "0"))
     log = []

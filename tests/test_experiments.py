@@ -19,7 +19,6 @@ import pytest
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_awm import frame_cache
 from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.experiments.__main__ import main as experiments_main
 from lerobot_awm.experiments.report import (
@@ -33,6 +32,7 @@ from lerobot_awm.experiments.report import (
 from lerobot_awm.experiments.runner import ENV_TYPES, ExperimentRunner, cli_environment, data_path
 from lerobot_awm.experiments.spec import load_experiment
 from lerobot_awm.experiments.stats import paired_difference, summarize
+from lerobot_awm.utils import frame_cache
 
 REPO = Path(__file__).resolve().parent.parent
 SPEC = {
@@ -102,7 +102,7 @@ class FakeCLIs:
                 checkpoint = Path(flags["output_dir"]) / "checkpoints" / f"{step:06d}" / "pretrained_model"
                 checkpoint.mkdir(parents=True)
                 (checkpoint / "config.json").write_text(json.dumps(config))
-        elif command[1:3] == ["-m", "lerobot_awm.diagnose"]:
+        elif command[1:3] == ["-m", "lerobot_awm.tools.diagnose"]:
             aligned = json.loads((Path(flags["policy-path"]) / "config.json").read_text())["global_alignment"]
             tokens = {
                 "position_error_future_m": 0.04 if aligned else 0.08,
@@ -410,7 +410,7 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_and_policy_only_get
     heldout = recordings[1]
     assert heldout[heldout.index("--seed") + 1] == "100000"
     assert heldout[heldout.index("--episodes-per-task") + 1] == "3"
-    diagnoses = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.diagnose"]]
+    diagnoses = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.tools.diagnose"]]
     assert len(diagnoses) == 4 and all(any(a.startswith("--dataset-root=") for a in c) for c in diagnoses)
     table = markdown(json.loads((tmp_path / "results" / "tiny.json").read_text()))
     assert "World model" in table and "| awm | 1 | +0.200 | +0.050 | +0.400 |" in table
@@ -429,7 +429,7 @@ def test_rediagnose_adds_newer_scores_to_finished_cells_whose_checkpoint_is_kept
 
     def newer_diagnose(command: list[str], log_file: Path) -> float:  # diagnose has gained a score
         seconds = fake(command, log_file)
-        if command[1:3] == ["-m", "lerobot_awm.diagnose"]:
+        if command[1:3] == ["-m", "lerobot_awm.tools.diagnose"]:
             out = Path(next(a for a in command if a.startswith("--out="))[len("--out="):])
             out.write_text(json.dumps({**json.loads(out.read_text()), "faithfulness_swap_cosine": 0.6}))
         return seconds

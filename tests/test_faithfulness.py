@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from lerobot_awm.faithfulness import swap_faithfulness
+from lerobot_awm.tools.faithfulness import swap_faithfulness
 
 READOUT = torch.randn(4, 3, generator=torch.Generator().manual_seed(0))  # activations (D = 4) -> motion
 

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from lerobot_awm.files import write_json_atomically
+from lerobot_awm.utils.files import write_json_atomically
 
 
 def test_reports_are_replaced_whole_and_a_failed_write_keeps_the_old_one(tmp_path):
@@ -21,7 +21,7 @@ def test_reports_are_replaced_whole_and_a_failed_write_keeps_the_old_one(tmp_pat
 def test_images_are_written_whole_as_a_picture_or_an_animation(tmp_path):
     from PIL import Image
 
-    from lerobot_awm.explain import save_pictures
+    from lerobot_awm.tools.explain import save_pictures
 
     panels = [np.full((40 + i, 30, 3), 60 * i, dtype=np.uint8) for i in range(5)]  # heights differ
     save_pictures(panels, tmp_path / "rationale_000")

@@ -6,7 +6,7 @@ import torch
 from lerobot.datasets.dataset_reader import DatasetReader
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_awm import frame_cache
+from lerobot_awm.utils import frame_cache
 
 FPS = 10
 EPISODE_LENGTHS = [7, 12, 9]

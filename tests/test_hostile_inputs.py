@@ -102,7 +102,7 @@ def test_empty_instructions_are_the_empty_text_with_one_warning(caplog):
     fresh = tiny_policy()
     batch = inference_batch(fresh.config)
     noise = torch.randn(2, fresh.config.chunk_size, 2)
-    with caplog.at_level(logging.WARNING, logger="lerobot_awm.modeling_awm_vla"):
+    with caplog.at_level(logging.WARNING, logger="lerobot_awm.policy.modeling_awm_vla"):
         empty = fresh.predict_action_chunk({**batch, "task": ["", ""]}, noise=noise)
         blank = fresh.predict_action_chunk({**batch, "task": ["   ", "\t"]}, noise=noise)
         loss, _ = fresh.forward({**training_batch(fresh.config), "task": ["", " ", "push", ""]})
@@ -115,7 +115,7 @@ def test_empty_instructions_are_the_empty_text_with_one_warning(caplog):
 def test_overlong_instruction_is_truncated_with_a_warning(caplog):
     fresh = tiny_policy(max_instruction_tokens=8)
     head = "pick up the red block"
-    with caplog.at_level(logging.WARNING, logger="lerobot_awm.language"):
+    with caplog.at_level(logging.WARNING, logger="lerobot_awm.policy.components.language"):
         tokens, mask = fresh.model.instructions(
             [head + " and then place it on the blue plate near the window"], torch.device("cpu")
         )

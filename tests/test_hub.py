@@ -147,7 +147,7 @@ def test_a_processor_missing_from_the_cached_repo_is_named(first_run, tmp_path, 
     (snapshot / "policy_preprocessor.json").unlink()
     monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hub-cache"))
     monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
-    with caplog.at_level("WARNING", logger="lerobot_awm.checkpoint_compat"):
+    with caplog.at_level("WARNING", logger="lerobot_awm.policy.checkpoints"):
         AWMVLAPolicy.from_pretrained(HUB_REPO_ID)
     assert re.search(rf"{HUB_REPO_ID}.*policy_preprocessor\.json.* is missing", caplog.text)
     assert "policy_postprocessor.json` is missing" not in caplog.text

@@ -46,7 +46,7 @@ def test_object_alignment_learns_each_samples_future_poses_beyond_the_slot_mean(
     modest."""
     from policy_helpers import add_objects, tiny_object_policy, training_batch
 
-    from lerobot_awm.alignment import target_spread
+    from lerobot_awm.policy.components.alignment import target_spread
 
     policy = tiny_object_policy(global_alignment=False, loss_weighting="fixed", object_alignment_weight=1.0)
     batch = add_objects(training_batch(policy.config, batch_size=16, seed=3), seed=3)

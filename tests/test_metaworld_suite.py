@@ -24,7 +24,7 @@ from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
 from lerobot_awm.envs.metaworld.env import CAMERA_VIEWS, OUT_OF_VIEW_BODIES, MetaWorldEnv
 from lerobot_awm.envs.metaworld.tasks import SUITE, SUITES, TASKS
 from lerobot_awm.envs.suites import SEEDS_PER_SPLIT, sim_seed
-from lerobot_awm.objects import OBJECT_VOCABULARY
+from lerobot_awm.policy.objects import OBJECT_VOCABULARY
 
 resolve_tasks = SUITE.resolve_tasks
 

@@ -1,4 +1,4 @@
-"""Tests of the exact min-norm (MGDA) solver in lerobot_awm.mgda (CPU, fast)."""
+"""Tests of the exact min-norm (MGDA) solver in lerobot_awm.policy.components.mgda (CPU, fast)."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ _MGDA_PATH = Path(__file__).resolve().parents[1] / "lerobot_awm" / "mgda.py"
 def _load_mgda():
     """The solver is torch-only: load the file on its own, without the package __init__ (which
     imports LeRobot, ~20 s), unless the package module is already imported."""
-    if "lerobot_awm.mgda" in sys.modules:
-        return sys.modules["lerobot_awm.mgda"]
+    if "lerobot_awm.policy.components.mgda" in sys.modules:
+        return sys.modules["lerobot_awm.policy.components.mgda"]
     name = "_lerobot_awm_mgda_standalone"
     if name not in sys.modules:
         spec = importlib.util.spec_from_file_location(name, _MGDA_PATH)

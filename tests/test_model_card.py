@@ -1,4 +1,4 @@
-"""The hub card's evaluation section (lerobot_awm/model_card.py): what a training run's outcomes file says
+"""The hub card's evaluation section (policy/model_card.py): what a training run's outcomes file says
 about its last evaluation. End to end through `lerobot-train --policy.push_to_hub=true`: tests/test_hub.py."""
 
 import json
@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 from lerobot_awm.envs.metaworld.config import AwmMetaWorldEnv
 from lerobot_awm.envs.outcomes import append_outcome, summarize
-from lerobot_awm.model_card import training_evaluation_section
+from lerobot_awm.policy.model_card import training_evaluation_section
 
 
 def _write(path, evaluation, outcomes):

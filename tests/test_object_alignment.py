@@ -15,10 +15,10 @@ from policy_helpers import (
     training_batch,
 )
 
-from lerobot_awm.loss_weighting import combine_losses
-from lerobot_awm.mgda import min_norm_weights
-from lerobot_awm.object_alignment import ObjectReadout, ReadoutTargets
-from lerobot_awm.rationale import decode_rationales, draw_rationale
+from lerobot_awm.policy.components.mgda import min_norm_weights
+from lerobot_awm.policy.components.object_alignment import ObjectReadout, ReadoutTargets
+from lerobot_awm.policy.components.rationale import decode_rationales, draw_rationale
+from lerobot_awm.policy.loss_weighting import combine_losses
 
 
 def object_batch(policy, seed=0):

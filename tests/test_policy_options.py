@@ -7,9 +7,9 @@ import pytest
 import torch
 from policy_helpers import inference_batch, tiny_config, tiny_policy, training_batch
 
-from lerobot_awm.chunk_selection import most_coherent
-from lerobot_awm.language import AttentionPooling, pool_instruction
-from lerobot_awm.vision import SpatialKeypoints
+from lerobot_awm.policy.components.chunk_selection import most_coherent
+from lerobot_awm.policy.components.language import AttentionPooling, pool_instruction
+from lerobot_awm.policy.components.vision import SpatialKeypoints
 
 
 def test_a_keypoint_sits_where_its_heatmap_peaks():

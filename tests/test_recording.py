@@ -162,7 +162,7 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
     from lerobot_awm import AWMVLAConfig, AWMVLAPolicy
-    from lerobot_awm.diagnose import diagnose
+    from lerobot_awm.tools.diagnose import diagnose
 
     root, _ = recorded
     ds = LeRobotDataset("local/mw_test", root=root)
@@ -229,7 +229,7 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     assert 0.0 <= probe["position_error_future_m"] < 10.0 and probe["position_error_future_slot_mean_m"] > 0.0
 
     # Closed-loop rationales: every chunk scored, the empty-slot count among them, pictures written.
-    from lerobot_awm.explain import explain
+    from lerobot_awm.tools.explain import explain
 
     suite = f"metaworld:{TASKS_RECORDED[0]}"
     metrics = explain(str(checkpoint), suite, 1, tmp_path / "explain", 6, draws=1, seed=0)
@@ -241,7 +241,7 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     assert written == ["metrics.json", "rationale_000.gif", "rationale_000.png", "rationales_000.json"]
 
     # The readout refit on the recording: a complete new checkpoint, the source and the policy unchanged.
-    from lerobot_awm.refit_readout import refit_readout
+    from lerobot_awm.tools.refit_readout import refit_readout
 
     out = tmp_path / "refit"
     assert refit_readout(str(checkpoint), str(root), out, frames=16, batch_size=8, seed=0) == 16

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_awm.training_plot import main, parse_training_log, read_wandb_run
+from lerobot_awm.tools.training_plot import main, parse_training_log, read_wandb_run
 
 LOG = (
     "INFO 2026-12-15 20:28:41 ot_train.py:420 Start offline training on a fixed dataset\n"

@@ -5,7 +5,7 @@ import pytest
 import torch
 from policy_helpers import inference_batch, tiny_config, tiny_policy, training_batch
 
-from lerobot_awm.weight_average import WARMUP_OFFSET
+from lerobot_awm.policy.components.weight_average import WARMUP_OFFSET
 
 
 def _train_steps(policy, steps: int) -> None:

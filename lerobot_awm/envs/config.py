@@ -16,7 +16,6 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig, _make_vec_env_cls
 from lerobot.utils.constants import ACTION
 
-from lerobot_awm.config_errors import logs_config_errors
 from lerobot_awm.envs.suites import (
     DEFAULT_RENDER_SIZE,
     EVALUATION_SEED_SPLITS,
@@ -25,6 +24,7 @@ from lerobot_awm.envs.suites import (
     check_instruction_split,
     check_render_size,
 )
+from lerobot_awm.utils.config_errors import logs_config_errors
 
 
 # kw_only: `episode_length` and `cameras` have no default here, each suite's subclass gives its own. Not

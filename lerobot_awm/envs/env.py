@@ -25,7 +25,7 @@ from lerobot_awm.envs.suites import (
     check_seed_split,
     sim_seed,
 )
-from lerobot_awm.objects import OBJECT_VOCABULARY
+from lerobot_awm.policy.objects import OBJECT_VOCABULARY
 
 if TYPE_CHECKING:
     import mujoco
@@ -54,7 +54,7 @@ class SuiteEnv(gym.Env, abc.ABC):
     Observation (LeRobot's convention; `preprocess_observation` maps it to the keys on the right):
         pixels/<cam>      (S, S, 3) uint8    -> observation.images.<cam>
         agent_pos         (D,)      float32  -> observation.state
-        objects.present   (K,)      float32  -> observation.objects.present    (see lerobot_awm/objects.py)
+        objects.present   (K,)      float32  -> observation.objects.present    (policy/objects.py)
         objects.class_id  (K,)      float32  -> observation.objects.class_id
         objects.pose      (K, 7)    float32  -> observation.objects.pose
         objects.box.<cam> (K, 4)    float32  -> observation.objects.box.<cam>

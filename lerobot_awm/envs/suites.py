@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from lerobot_awm.objects import (
+from lerobot_awm.policy.objects import (
     OBJECT_VOCABULARY,
     OBJECTS_CLASS_ID,
     OBJECTS_POSE,

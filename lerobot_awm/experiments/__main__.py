@@ -7,11 +7,10 @@ import argparse
 import json
 from pathlib import Path
 
-from lerobot_awm.files import write_text_atomically
-
-from .report import chart, comparison, markdown, pooled, readme_section
-from .runner import ExperimentRunner
-from .spec import load_experiment
+from lerobot_awm.experiments.report import chart, comparison, markdown, pooled, readme_section
+from lerobot_awm.experiments.runner import ExperimentRunner
+from lerobot_awm.experiments.spec import load_experiment
+from lerobot_awm.utils.files import write_text_atomically
 
 
 def write_report(results: dict, results_path: Path) -> None:

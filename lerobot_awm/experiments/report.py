@@ -12,9 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_awm.envs.metaworld.tasks import GOAL_COLOURS
-
-from .spec import Dataset
-from .stats import METHOD, paired_difference, summarize
+from lerobot_awm.experiments.spec import Dataset
+from lerobot_awm.experiments.stats import METHOD, paired_difference, summarize
 
 
 def success_matrices(results: dict) -> dict[tuple[str, str, int], dict[str, np.ndarray]]:
@@ -339,7 +338,7 @@ def _world_model_table(results: dict, dataset_key: str, budget: int) -> list[str
     episodes = results["experiment"].get("diagnose_episodes")
     lines = [
         "",
-        f"World model (`lerobot_awm.diagnose`, {episodes} held-out expert episodes per task, mean over "
+        f"World model (`lerobot_awm.tools.diagnose`, {episodes} held-out expert episodes per task, mean over "
         "seeds): cosine of the future tokens with the future frame's target minus that with the current "
         "frame's; the ceiling of that gap (1 − cosine of the two frames' targets: what a perfect predictor "
         "would score); minus another sample's; object cosine minus shuffled; future position error / "

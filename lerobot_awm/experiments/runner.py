@@ -25,12 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_awm import frame_cache
 from lerobot_awm.envs.outcomes import read_other_task
-from lerobot_awm.files import write_json_atomically
-from lerobot_awm.training_plot import parse_training_log
-
-from .spec import ENCODER_PLACEHOLDER, FIRST_SCENE_SEED, Dataset, Experiment, Row
+from lerobot_awm.experiments.spec import ENCODER_PLACEHOLDER, FIRST_SCENE_SEED, Dataset, Experiment, Row
+from lerobot_awm.tools.training_plot import parse_training_log
+from lerobot_awm.utils import frame_cache
+from lerobot_awm.utils.files import write_json_atomically
 
 ENV_TYPES = {"metaworld": "awm_metaworld", "aloha": "awm_aloha"}
 RESULTS_VERSION = 1
@@ -341,7 +340,7 @@ class ExperimentRunner:
         command = [
             str(self.bin_dir / "python"),
             "-m",
-            "lerobot_awm.diagnose",
+            "lerobot_awm.tools.diagnose",
             f"--policy-path={checkpoint}",
             f"--dataset-root={heldout}",
             f"--frames={DIAGNOSE_FRAMES}",

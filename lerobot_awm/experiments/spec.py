@@ -105,7 +105,7 @@ class Experiment:
     instruction_split: str = "heldout"
     num_workers: int = 2
     device: str = "cpu"  # where lerobot-train and lerobot-eval run the policies: "cpu" or "cuda"
-    # Held-out expert episodes per task on which `lerobot_awm.diagnose` scores the world model of every
+    # Held-out expert episodes per task on which `lerobot_awm.tools.diagnose` scores the world model of every
     # awm_vla checkpoint with alignment, next to its success (0: not scored).
     diagnose_episodes: int = 0
     # {"suite_spec", "episodes_per_task", "render_size", "steps", "flags", "seed"}: see EncoderPretraining.

@@ -4,7 +4,7 @@ Same model files, 14-d joint-position action, reward stages, success (reward 4) 
 gym-aloha 0.1.5, so results compare with LeRobot's `aloha` env. What differs is the observation: gym-aloha
 renders three 640x480 cameras at every step (about 4 steps/s on a CPU) and returns one; this env renders only
 the requested cameras, small and with the costly visuals off, and adds the per-object annotations of
-`lerobot_awm.objects`, the instruction of the episode and split seeds.
+`lerobot_awm.policy.objects`, the instruction of the episode and split seeds.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from lerobot_awm.envs.fast_render import (
     paint,
     subtree_geoms,
 )
-from lerobot_awm.objects import POSE_DIM
+from lerobot_awm.policy.objects import POSE_DIM
 
 XML_FILES = {
     "transfer_cube": "bimanual_viperx_transfer_cube.xml",

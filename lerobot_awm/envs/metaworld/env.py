@@ -5,8 +5,8 @@ Differences from LeRobot's own `metaworld` env, and why:
   LeRobot's 480 px corner2 frame runs at a few steps per second on a CPU, with objects a few pixels wide;
 - the instruction is drawn per episode from the task's phrasings of one split (train or held-out), so that
   language generalisation can be measured on phrasings never seen in training;
-- every observation carries the per-object slots of `lerobot_awm.objects` (gripper, object, second object,
-  goal): class ids, poses, and boxes from a segmentation render;
+- every observation carries the per-object slots of `lerobot_awm.policy.objects` (gripper, object, second
+  object, goal): class ids, poses, and boxes from a segmentation render;
 - seeds are mapped into disjoint simulator-seed ranges for recording ("train") and evaluation ("eval");
 - an optional novel appearance recolours the objects and the table with flat colours never used in training;
 - the puck of reach, push and pick-place and the peg of peg-insert-side take one of several instances per
@@ -28,7 +28,7 @@ from lerobot_awm.envs.env import SuiteEnv
 from lerobot_awm.envs.fast_render import FreeCamera, SlotRenderer, geom_slots, paint, subtree_geoms
 from lerobot_awm.envs.metaworld import goal_choice, object_instances
 from lerobot_awm.envs.metaworld.tasks import NUM_SLOTS, SUITE
-from lerobot_awm.objects import POSE_DIM
+from lerobot_awm.policy.objects import POSE_DIM
 
 CAMERA_VIEWS: dict[str, FreeCamera] = {
     # From the robot's front-right, above the table: every task's objects and goal markers are in view.

@@ -17,8 +17,8 @@ from pathlib import Path
 
 from torch import nn
 
-from .checkpoint_compat import CheckpointError, read_verified_tensors, state_dict_problems
-from .configuration_awm_vla import AWMVLAConfig
+from lerobot_awm.policy.checkpoints import CheckpointError, read_verified_tensors, state_dict_problems
+from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig
 
 ENCODER_PREFIX = "model.vl_encoder."  # the encoder's keys in an AWMVLAPolicy state dict
 # Fields that shape the encoder or give its weights their meaning; they must match the source checkpoint's.

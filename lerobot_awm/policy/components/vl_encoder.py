@@ -9,9 +9,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from .language import AttentionPooling, pool_instruction
-from .layers import QFormerBlock, SelfAttentionBlock
-from .vision import MultiCameraEncoder
+from lerobot_awm.policy.components.language import AttentionPooling, pool_instruction
+from lerobot_awm.policy.components.layers import QFormerBlock, SelfAttentionBlock
+from lerobot_awm.policy.components.vision import MultiCameraEncoder
 
 
 class VisionLanguageEncoder(nn.Module):

@@ -118,8 +118,8 @@ REPLACED_TENSORS: dict[str, tuple[str, str]] = {
         "model.object_alignment.readout.",
         "its object readout is the MLP of earlier versions; the readout is now fit in closed form while "
         "training, which an MLP's weights cannot give, so it starts empty (rationales read every slot as "
-        "empty). Fit it with `python -m lerobot_awm.refit_readout --policy-path ... --dataset-root <training "
-        "data> --out ...`",
+        "empty). Fit it with `python -m lerobot_awm.tools.refit_readout --policy-path ... "
+        "--dataset-root <training data> --out ...`",
     ),
 }
 

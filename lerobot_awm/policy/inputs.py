@@ -13,8 +13,8 @@ import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
-from .configuration_awm_vla import AWMVLAConfig, camera_name
-from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key
+from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig, camera_name
+from lerobot_awm.policy.objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key
 
 TASK = "task"
 ACTION_IS_PAD = f"{ACTION}_is_pad"

@@ -8,7 +8,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from .layers import AdaLNDiTBlock, TimestepEmbedding
+from lerobot_awm.policy.components.layers import AdaLNDiTBlock, TimestepEmbedding
 
 
 class DiTOutput(NamedTuple):
@@ -136,7 +136,7 @@ class FlowMatchingDiT(nn.Module):
 
         `future_token_offset` (1 or B, M, D) is added to the future-token activations after block
         `alignment_layer`, where the rationale reads them and the later blocks read them from: an intervention
-        on the world model's prediction (lerobot_awm.explain) that leaves the parameters untouched.
+        on the world model's prediction (lerobot_awm.tools.explain) that leaves the parameters untouched.
         `world`: `self.world(...)` already computed for this observation (offset included), when
         `world_is_separate`.
         """

@@ -1,6 +1,6 @@
 """Object-centric decoupled alignment: target object embeddings, the decoder Psi, and the readout head.
 
-Per-object annotations (lerobot_awm/objects.py) are alignment targets only. The object embeddings o^k
+Per-object annotations (lerobot_awm/policy/objects.py) are alignment targets only. The object embeddings o^k
 are produced without gradient, so the alignment cannot collapse them:
   - `state` source: fixed random Fourier features of the object's pose plus a fixed identity vector of its
     class (FixedObjectEmbedding), built so that their cosine measures how close two poses are.
@@ -20,8 +20,8 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
-from .distributed import all_reduce_sum_
-from .objects import OBJECT_VOCABULARY, POSE_DIM
+from lerobot_awm.policy.objects import OBJECT_VOCABULARY, POSE_DIM
+from lerobot_awm.utils.distributed import all_reduce_sum_
 
 # Half the pose features per scale: the fine one tells close poses apart, the coarse one keeps the embedding
 # smooth enough for the small readout head to decode a position from it.

@@ -13,18 +13,18 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
-from .checkpoint_compat import (
+from lerobot_awm.policy.checkpoints import (
     add_digest,
     check_config_file,
     checkpoint_config_file,
     load_verified_state_dict,
 )
-from .configuration_awm_vla import AWMVLAConfig, camera_name
-from .encoder_init import initialise_encoder
-from .inputs import read_observation
-from .model import AWMVLAModel, WorldModelProbe
-from .model_card import INSTALL_NOTE, training_evaluation_section
-from .rationale import RationaleLog, decode_rationales
+from lerobot_awm.policy.components.encoder_init import initialise_encoder
+from lerobot_awm.policy.components.rationale import RationaleLog, decode_rationales
+from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig, camera_name
+from lerobot_awm.policy.inputs import read_observation
+from lerobot_awm.policy.model import AWMVLAModel, WorldModelProbe
+from lerobot_awm.policy.model_card import INSTALL_NOTE, training_evaluation_section
 
 MODEL_FILE = "model.safetensors"
 

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
-from .objects import OBJECT_VOCABULARY
+from lerobot_awm.policy.objects import OBJECT_VOCABULARY
 
 GRIPPER_CLASS = OBJECT_VOCABULARY.index("gripper")  # the slot-0 class the swap test needs (Meta-World)
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from torch import Tensor
 
-from .files import write_json_atomically
-from .objects import OBJECT_VOCABULARY
+from lerobot_awm.policy.objects import OBJECT_VOCABULARY
+from lerobot_awm.utils.files import write_json_atomically
 
 ONTO_DISTANCE = 0.05  # m: a predicted destination this close to another object reads as "onto" it
 AXIS_WORDS = (("right", "left"), ("forward", "back"), ("up", "down"))  # +/- world x, y, z

@@ -10,8 +10,8 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.policies.factory import make_pre_post_processors
 
-from .modeling_awm_vla import AWMVLAPolicy
-from .objects import is_object_key
+from lerobot_awm.policy.modeling_awm_vla import AWMVLAPolicy
+from lerobot_awm.policy.objects import is_object_key
 
 
 def load_checkpoint(policy_path: str):

@@ -10,10 +10,10 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from .checkpoint_compat import apply_field_aliases
-from .config_errors import logs_config_errors
-from .loss_weighting import LOSS_WEIGHTINGS
-from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key, is_object_key
+from lerobot_awm.policy.checkpoints import apply_field_aliases
+from lerobot_awm.policy.loss_weighting import LOSS_WEIGHTINGS
+from lerobot_awm.policy.objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key, is_object_key
+from lerobot_awm.utils.config_errors import logs_config_errors
 
 VISION_BACKBONES = ("cnn", "pretrained")
 OBJECT_TARGET_SOURCES = ("state", "pixels")
@@ -492,7 +492,7 @@ class AWMVLAConfig(PreTrainedConfig):
         if self.object_alignment and not has_objects:
             raise ValueError(
                 f"awm_vla: object_alignment=True needs per-object annotations {OBJECTS_PRESENT}, "
-                f"{OBJECTS_CLASS_ID} and {OBJECTS_POSE} in the dataset (see lerobot_awm/objects.py); "
+                f"{OBJECTS_CLASS_ID} and {OBJECTS_POSE} in the dataset (see lerobot_awm/policy/objects.py); "
                 f"found {sorted(self.object_features)}."
             )
         if self.object_alignment and self.object_target_source == "pixels":

@@ -1,6 +1,6 @@
 """Check a trained policy's rationales against the real future, and draw them on rollout frames.
 
-    python -m lerobot_awm.explain --policy-path outputs/train/checkpoints/last/pretrained_model \
+    python -m lerobot_awm.tools.explain --policy-path outputs/train/checkpoints/last/pretrained_model \
         --suite metaworld:button-press-topdown --episodes 5 --out outputs/explain
 
 Runs closed-loop episodes on evaluation seeds with held-out phrasings (never seen in training). At every new
@@ -31,14 +31,14 @@ from lerobot.envs.utils import preprocess_observation
 from lerobot.policies.factory import make_pre_post_processors
 from tqdm import tqdm
 
-from .configuration_awm_vla import camera_name
-from .envs.suites import parse_suite_spec
-from .faithfulness import GRIPPER_CLASS, swap_faithfulness
-from .files import write_images_atomically, write_json_atomically
-from .inputs import TASK
-from .metrics import motion_metrics
-from .modeling_awm_vla import AWMVLAPolicy
-from .rationale import box_centers, draw_rationale
+from lerobot_awm.envs.suites import parse_suite_spec
+from lerobot_awm.policy.components.rationale import box_centers, draw_rationale
+from lerobot_awm.policy.configuration_awm_vla import camera_name
+from lerobot_awm.policy.inputs import TASK
+from lerobot_awm.policy.modeling_awm_vla import AWMVLAPolicy
+from lerobot_awm.tools.faithfulness import GRIPPER_CLASS, swap_faithfulness
+from lerobot_awm.tools.metrics import motion_metrics
+from lerobot_awm.utils.files import write_images_atomically, write_json_atomically
 
 
 def policy_batch(obs: dict, instruction: str, preprocessor) -> dict:

@@ -18,11 +18,15 @@ import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.common.flow_matching import sample_noise, sample_time_beta
 from torch import Tensor, nn
 
-from .alignment import FutureProjector, TargetCentering, masked_cosine_alignment, pool_targets, target_spread
-from .configuration_awm_vla import AWMVLAConfig
-from .dit import DiTOutput
-from .inputs import ActionTargets, Frames, ObjectAnnotations, Observation, read_objects
-from .object_alignment import (
+from lerobot_awm.policy.components.alignment import (
+    FutureProjector,
+    TargetCentering,
+    masked_cosine_alignment,
+    pool_targets,
+    target_spread,
+)
+from lerobot_awm.policy.components.dit import DiTOutput
+from lerobot_awm.policy.components.object_alignment import (
     FixedObjectEmbedding,
     ObjectDecoder,
     ObjectReadout,
@@ -30,7 +34,9 @@ from .object_alignment import (
     masked_object_cosine,
     pool_tokens_in_boxes,
 )
-from .vision import TokenLayout
+from lerobot_awm.policy.components.vision import TokenLayout
+from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig
+from lerobot_awm.policy.inputs import ActionTargets, Frames, ObjectAnnotations, Observation, read_objects
 
 
 class TargetView(NamedTuple):

@@ -26,8 +26,8 @@ import torch.distributed as dist
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
-from .distributed import world_size
-from .mgda import gradient_normalizers, min_norm_weights
+from lerobot_awm.policy.components.mgda import gradient_normalizers, min_norm_weights
+from lerobot_awm.utils.distributed import world_size
 
 LOSS_WEIGHTINGS = ("fixed", "mgda", "mgda_ub")
 

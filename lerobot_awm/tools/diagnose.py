@@ -1,6 +1,6 @@
 """How much of the future a trained policy's world model predicts, measured on a held-out dataset.
 
-    python -m lerobot_awm.diagnose --policy-path outputs/train/checkpoints/last/pretrained_model \
+    python -m lerobot_awm.tools.diagnose --policy-path outputs/train/checkpoints/last/pretrained_model \
         --dataset-root outputs/heldout --frames 512
 
 The dataset must be recorded like the training data (same suite, cameras and size) but from scenes the policy
@@ -18,7 +18,7 @@ activations (last Euler step) are compared with the real frame `future_offset` s
     H steps ahead, against predicting each slot's mean position and (future) against the policy's own "now"
     prediction, i.e. predicting no motion; "moves or not" accuracy against always answering the majority;
     direction cosine of the predicted vs the real displacement of the objects that really moved
-    (lerobot_awm.metrics);
+    (lerobot_awm.tools.metrics);
   - scene_probe: how well each object's position now can be read linearly from the tokens of the online
     encoder (what the DiT sees) and of the EMA target (what alignment aims at), on held-out episodes of the
     dataset, against each slot's mean position (`metrics.position_probe`);
@@ -46,12 +46,18 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 
-from .alignment import target_spread
-from .faithfulness import GRIPPER_CLASS, swap_faithfulness
-from .files import write_json_atomically
-from .metrics import matched_and_shuffled, mean_or_none, position_probe, readout_report, token_probe
-from .objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT
-from .offline import load_checkpoint, sample_frames
+from lerobot_awm.policy.components.alignment import target_spread
+from lerobot_awm.policy.objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT
+from lerobot_awm.tools.faithfulness import GRIPPER_CLASS, swap_faithfulness
+from lerobot_awm.tools.metrics import (
+    matched_and_shuffled,
+    mean_or_none,
+    position_probe,
+    readout_report,
+    token_probe,
+)
+from lerobot_awm.tools.offline import load_checkpoint, sample_frames
+from lerobot_awm.utils.files import write_json_atomically
 
 
 def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, seed: int) -> dict:

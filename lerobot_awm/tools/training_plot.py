@@ -5,7 +5,8 @@ this reads those lines from a saved log (the experiment runner keeps one as `tra
 `lerobot-train ... 2>&1 | tee train.log` keeps one by hand), or the history of a wandb run file
 (`--wandb.enable=true --wandb.mode=offline`), and draws one panel per group. Usage:
 
-    python -m lerobot_awm.training_plot outputs/experiments/NAME/runs/ROW/DATA/seed0/train.log [--out x.png]
+    python -m lerobot_awm.tools.training_plot outputs/experiments/NAME/runs/ROW/DATA/seed0/train.log \
+        [--out x.png]
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import argparse
 import re
 from pathlib import Path
 
-from .files import write_images_atomically
+from lerobot_awm.utils.files import write_images_atomically
 
 LOG_LINE = re.compile(r"\bstep:(\d+)\b(.*)")
 FIELD = re.compile(r"(?<!\S)([\w/]+):(-?\d+(?:\.\d*)?(?:e[-+]?\d+)?)(?=\s|$)")

@@ -13,8 +13,8 @@ from lerobot.processor import (
     make_policy_processor_pipelines,
 )
 
-from .configuration_awm_vla import AWMVLAConfig
-from .objects import is_object_key
+from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig
+from lerobot_awm.policy.objects import is_object_key
 
 
 def make_awm_vla_pre_post_processors(

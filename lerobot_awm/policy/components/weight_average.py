@@ -13,7 +13,7 @@ import copy
 import torch
 from torch import nn
 
-from .alignment import ema_update
+from lerobot_awm.policy.components.alignment import ema_update
 
 WARMUP_OFFSET = 10  # decay of update n is min(decay, (1 + n) / (10 + n)): early averages forget the start
 

@@ -1,6 +1,6 @@
 """Fit a checkpoint's object readout to a dataset, in place of the sums it was saved with.
 
-    python -m lerobot_awm.refit_readout --policy-path outputs/train/checkpoints/last/pretrained_model \
+    python -m lerobot_awm.tools.refit_readout --policy-path outputs/train/checkpoints/last/pretrained_model \
         --dataset-root outputs/data --out outputs/train/refit_readout [--frames 2048]
 
 The readout (`object_alignment.ObjectReadout`) is a linear map fit in closed form while the policy trains.
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from .offline import load_checkpoint, sample_frames
+from lerobot_awm.tools.offline import load_checkpoint, sample_frames
 
 
 def refit_readout(

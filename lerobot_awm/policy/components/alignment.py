@@ -4,7 +4,7 @@ target rule.
 The raw EMA targets are dominated by what every frame shares (the Q-former queries): a constant prediction
 scores a cosine close to 1 against them, and the alignment would teach nothing. They are therefore centred
 with a running mean before the cosine (as DINO centres its teacher), which leaves what tells one future from
-another; `target_spread` monitors the collapse (logged in training, and by python -m lerobot_awm.diagnose).
+another; `target_spread` monitors the collapse (logged in training, and by `lerobot_awm.tools.diagnose`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
-from .distributed import all_reduce_sum_
+from lerobot_awm.utils.distributed import all_reduce_sum_
 
 
 class FutureProjector(nn.Module):

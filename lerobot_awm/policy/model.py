@@ -1,7 +1,7 @@
 """The AWM-VLA network: vision-language encoder, flow-matching DiT, EMA target encoder and the objectives.
 
 `AWMVLAPolicy` (modeling_awm_vla.py) wraps it for LeRobot; this module computes the training loss, samples
-action chunks, and exposes what the world model predicts (`probe`) for lerobot_awm.diagnose and .explain.
+action chunks, and exposes what the world model predicts (`probe`) for the tools (diagnose, explain).
 """
 
 from __future__ import annotations
@@ -15,15 +15,18 @@ from lerobot.policies.common.flow_matching import euler_integrate, sample_noise
 from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
-from .alignment import ema_update
-from .augmentation import RandomShift
-from .chunk_selection import most_coherent, take
-from .configuration_awm_vla import AWMVLAConfig
-from .dit import FlowMatchingDiT
-from .inputs import Frames, Observation, read_actions, read_objects, read_observation
-from .language import InstructionEmbedder, pool_instruction
-from .loss_weighting import LossWeighting
-from .objectives import (
+from lerobot_awm.policy.components.alignment import ema_update
+from lerobot_awm.policy.components.augmentation import RandomShift
+from lerobot_awm.policy.components.chunk_selection import most_coherent, take
+from lerobot_awm.policy.components.dit import FlowMatchingDiT
+from lerobot_awm.policy.components.language import InstructionEmbedder, pool_instruction
+from lerobot_awm.policy.components.vision import MultiCameraEncoder
+from lerobot_awm.policy.components.vl_encoder import VisionLanguageEncoder
+from lerobot_awm.policy.components.weight_average import WeightAverage
+from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig
+from lerobot_awm.policy.inputs import Frames, Observation, read_actions, read_objects, read_observation
+from lerobot_awm.policy.loss_weighting import LossWeighting
+from lerobot_awm.policy.objectives import (
     FlowMatchingObjective,
     GlobalAlignmentObjective,
     ObjectAlignmentObjective,
@@ -32,9 +35,6 @@ from .objectives import (
     TargetView,
     TrainingPass,
 )
-from .vision import MultiCameraEncoder
-from .vl_encoder import VisionLanguageEncoder
-from .weight_average import WeightAverage
 
 
 class ActionSample(NamedTuple):

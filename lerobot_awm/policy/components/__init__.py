@@ -1,0 +1,2 @@
+"""The parts the model is built from, one job each: encoders, DiT, alignment heads, MGDA,
+rationales."""
