@@ -103,10 +103,10 @@ def train_step_fn(policy: AWMVLAPolicy, batch: dict):
     return step
 
 
-def infer_fn(policy: AWMVLAPolicy, batch: dict, rationales: bool, read: bool = False):
-    """One chunk; with `read`, the rationale is also decoded into words (what --policy.rationale_dir does)."""
+def infer_fn(policy: AWMVLAPolicy, batch: dict, read: bool = False):
+    """One chunk; with `read`, the rationale is also decoded into words (what --policy.rationale_dir does).
+    Unread, a rationale costs nothing: the policy keeps the future-token activations and decodes on access."""
     def run():
-        policy.config.rationales = rationales
         policy.predict_action_chunk(batch)
         if read:
             assert policy.last_rationale is not None
@@ -161,21 +161,16 @@ def main() -> None:
 
     print("\n# predict_action_chunk latency, batch 1")
     latency = interleaved_medians({
-        "full, rationales read": infer_fn(full, batch_for(full, 1, args.image, False), True, read=True),
-        "full, rationales on": infer_fn(full, batch_for(full, 1, args.image, False), True),
-        "full, rationales off": infer_fn(full, batch_for(full, 1, args.image, False), False),
-        "policy_only": infer_fn(policy_only, batch_for(policy_only, 1, args.image, False), False),
-        "no_tokens": infer_fn(no_tokens, batch_for(no_tokens, 1, args.image, False), False),
+        "full, rationales read": infer_fn(full, batch_for(full, 1, args.image, False), read=True),
+        "full": infer_fn(full, batch_for(full, 1, args.image, False)),
+        "policy_only": infer_fn(policy_only, batch_for(policy_only, 1, args.image, False)),
+        "no_tokens": infer_fn(no_tokens, batch_for(no_tokens, 1, args.image, False)),
     }, args.repeats * 4)
-    full.config.rationales = True
     for name, value in latency.items():
         print(f"{name:22s} {value * 1e3:8.2f} ms")
-    off = latency["full, rationales off"]
-    print(f"rationales on / off          : {latency['full, rationales on'] / off:.3f}x  (goal <= 1.02x)")
-    print(f"rationales read / off        : {latency['full, rationales read'] / off:.3f}x  "
+    print(f"rationales read / not read   : {latency['full, rationales read'] / latency['full']:.3f}x  "
           "(decoded into words every chunk, as with --policy.rationale_dir)")
-    print(f"full (rationales on) / policy_only: "
-          f"{latency['full, rationales on'] / latency['policy_only']:.3f}x  (goal <= 1.02x)")
+    print(f"full / policy_only           : {latency['full'] / latency['policy_only']:.3f}x  (goal <= 1.02x)")
     print(f"policy_only / no_tokens      : {latency['policy_only'] / latency['no_tokens']:.3f}x  "
           "(cost of carrying M future tokens)")
 

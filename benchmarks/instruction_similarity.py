@@ -48,7 +48,7 @@ def main() -> None:
         if re.sub("|".join(colours), lambda word: exchange[word.group()], a) != b:
             raise SystemExit(f"--tasks: {b!r} is not {a!r} with the colours exchanged")
     n = len(phrasings[0])
-    embedder = InstructionEmbedder(None, max_tokens=32, cache_size=4 * n)
+    embedder = InstructionEmbedder(None)
     first, second = pooled(embedder, list(phrasings[0])), pooled(embedder, list(phrasings[1]))  # (n, E) each
     across = first @ second.T  # (n, n)
     within = first @ first.T  # (n, n)

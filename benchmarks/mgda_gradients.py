@@ -9,8 +9,8 @@ For training batches of the dataset, the gradients of L_fm, L_align and L_obj ar
   - middle_layer: the DiT's future-token activations after the alignment layer plus the action positions'
     activations there (the representation MGDA-UB used before; the alignment losses reach only the former),
 and the script prints, per batch and representation, the pairwise cosines, the gradient norms and the loss
-weights that MGDA would use under each normalisation, as lambda (Sener & Koltun) and with
-`mgda_normalized_step`. Near-orthogonal gradients give lambda = (1/3, 1/3, 1/3) under "l2": a plain sum.
+weights that MGDA would use under each normalisation (Sener & Koltun's n * lambda). Near-orthogonal
+gradients give lambda = (1/3, 1/3, 1/3) under "l2": a plain sum.
 """
 
 from __future__ import annotations
@@ -80,11 +80,7 @@ def gradient_report(policy_path: str, dataset_root: str, batches: int, batch_siz
         for label, wrt in representations.items():
             grads = loss_gradients(losses, wrt)
             weights = {
-                normalize + ("_normalized_step" if step else ""): mgda_weights(
-                    names, grads, values, normalize, step
-                )
-                for normalize in NORMALIZATIONS
-                for step in (False, True)
+                normalize: mgda_weights(names, grads, values, normalize) for normalize in NORMALIZATIONS
             }
             rows.append({
                 "batch": index, "representation": label,
@@ -113,7 +109,7 @@ def main() -> None:
         cosines = " ".join(f"{pair} {value:+.3f}" for pair, value in row["cosines"].items())
         norms = " ".join(f"{name} {value:.2e}" for name, value in row["norms"].items())
         print(f"batch {row['batch']} {row['representation']:17s} cos: {cosines} | norms: {norms}")
-        for label in ("l2", "l2_normalized_step", "none"):
+        for label in ("l2", "none"):
             weights = " ".join(f"{name} {value:.3f}" for name, value in row["weights"][label].items())
             print(f"    weights {label:20s} {weights}")
     if args.out:

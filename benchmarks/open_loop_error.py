@@ -125,7 +125,7 @@ def main() -> None:
         action="append",
         default=[],
         metavar="FIELD=JSON",
-        help="config override for every policy, e.g. inference_noise_scale=0",
+        help="config override for every policy, e.g. num_inference_steps=8",
     )
     parser.add_argument(
         "--swap-words",

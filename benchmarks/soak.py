@@ -34,6 +34,7 @@ import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_awm import AWMVLAConfig, AWMVLAPolicy
+from lerobot_awm.policy.components import language
 
 IMAGE = "observation.image"
 BOX = "observation.objects.box.image"
@@ -56,7 +57,7 @@ def build_policy(args) -> AWMVLAPolicy:
         output_features={"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
         hidden_dim=args.width, num_heads=4, cnn_channels=(16, 32), num_vl_queries=16, num_future_tokens=16,
         dit_layers=4, alignment_layer=3, chunk_size=8, n_action_steps=4, future_offset=8,
-        instruction_cache_size=args.cache_size, scheduler_warmup_steps=50, scheduler_decay_steps=100_000,
+        scheduler_warmup_steps=50, scheduler_decay_steps=100_000,
     )
     torch.manual_seed(0)
     return AWMVLAPolicy(config)
@@ -123,7 +124,7 @@ def main() -> int:
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--image", type=int, default=64)
     parser.add_argument("--width", type=int, default=64, help="hidden_dim")
-    parser.add_argument("--cache-size", type=int, default=256, help="instruction_cache_size")
+    parser.add_argument("--cache-size", type=int, default=256, help="instruction embeddings kept (LRU)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--report-every", type=float, default=30.0, help="seconds between reports")
     parser.add_argument("--warmup", type=int, default=2, help="reports before the RSS baseline is taken")
@@ -139,6 +140,7 @@ def main() -> int:
     from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
 
     accelerator = Accelerator(cpu=True, step_scheduler_with_optimizer=False)
+    language.CACHE_SIZE = args.cache_size  # a small bound, so that the soak exercises eviction
     policy = build_policy(args)
     config = policy.config
     optimizer = config.get_optimizer_preset().build(policy.get_optim_params())
@@ -167,7 +169,7 @@ def main() -> int:
                and (not args.max_steps or step < args.max_steps)):
             t0 = time.perf_counter()
             tracker, info = update_policy(tracker, policy, batches(step), optimizer,
-                                          config.optimizer_grad_clip_norm, accelerator,
+                                          config.get_optimizer_preset().grad_clip_norm, accelerator,
                                           lr_scheduler=scheduler)
             window["step_s"].append(time.perf_counter() - t0)
             loss = tracker.loss.val
@@ -175,7 +177,7 @@ def main() -> int:
             window["loss"].append(loss)
             for key in header[5:11]:
                 window[key].append(info.get(key, float("nan")))
-            cache_overflow |= len(policy.model.instructions) > config.instruction_cache_size
+            cache_overflow |= len(policy.model.instructions) > language.CACHE_SIZE
             if step % 20 == 0:  # eval-mode inference with the action queue, as lerobot-eval runs it
                 inference = batches(step)
                 observation = {IMAGE: inference[IMAGE][:2, 0],

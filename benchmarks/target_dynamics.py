@@ -7,11 +7,10 @@ A future-token prediction can only beat "the present" by as much as the target o
 target of the present. For sampled frames with a future frame, the script prints the mean cosine between the
 centred (over all sampled frames, now and future) representations of the frame and of the frame `horizon`
 steps later, next to that of two different samples, for:
-  - target_vl, online_vl: the EMA target's / online encoder's vision-language tokens
-    (global_target=vl_tokens),
+  - target_vl, online_vl: the EMA target's / online encoder's vision-language tokens,
   - the same with one fixed instruction for every sample ("_fixed_instruction"): what the scene alone moves,
-  - target_camera, online_camera: their camera tokens before the instruction is fused in
-    (global_target=camera_tokens),
+  - target_camera, online_camera: their camera tokens before the instruction is fused in (the global
+    alignment target),
   - pixels: the frames themselves.
 1.0 means the representation does not change over the horizon; values near the "other sample" column mean it
 changes as much as between unrelated frames.

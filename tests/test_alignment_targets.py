@@ -203,9 +203,8 @@ def test_pooling_gives_one_target_per_future_token_in_contiguous_groups():
     assert odd.shape == (4,) and odd[0] < odd[1] < odd[2] < odd[3] and odd[0] == 1.0 and odd[-1] == 8.0
 
 
-@pytest.mark.parametrize("source", ["vl_tokens", "camera_tokens"])
-def test_camera_token_targets_follow_the_future_frame_and_ignore_the_instruction(source):
-    policy = tiny_policy(global_target=source)
+def test_camera_token_targets_follow_the_future_frame_and_ignore_the_instruction():
+    policy = tiny_policy()
     policy.eval()
     batch = training_batch(policy.config)
     target = policy.probe_world_model(batch).global_target_raw  # (B, M, D)
@@ -214,5 +213,5 @@ def test_camera_token_targets_follow_the_future_frame_and_ignore_the_instruction
     moved = {**batch, IMAGE: batch[IMAGE].clone()}
     moved[IMAGE][:, 1] = torch.rand_like(moved[IMAGE][:, 1])
     assert not torch.allclose(policy.probe_world_model(moved).global_target_raw, target)
-    # The vision-language tokens carry the instruction; the camera tokens do not.
-    assert torch.allclose(reworded, target) == (source == "camera_tokens")
+    # The camera tokens are the scene before the instruction is fused in.
+    torch.testing.assert_close(reworded, target)

@@ -1,9 +1,7 @@
-"""Damaged or foreign checkpoints give a clear error or a documented compatible load, never a silent wrong
-policy."""
+"""Damaged or foreign checkpoints give a clear error naming what is wrong, never a silent wrong policy."""
 
 import dataclasses
 import json
-import logging
 import shutil
 
 import pytest
@@ -13,8 +11,8 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from lerobot_awm import AWMVLAConfig, AWMVLAPolicy, make_awm_vla_pre_post_processors
-from lerobot_awm.policy import checkpoints as checkpoint_compat
 from lerobot_awm.policy.checkpoints import DIGEST_KEY, CheckpointError
+from lerobot_awm.policy.config_schema import RETIRED_OPTIONS, RETIRED_VALUES, SCHEMA_VERSION
 
 
 @pytest.fixture(scope="module")
@@ -163,110 +161,69 @@ def test_missing_processor_file_is_named(copy, saved):
 # --- config.json from other plugin versions -----------------------------------------------------------------
 
 
+def test_a_saved_config_carries_the_schema_version(saved):
+    assert json.loads((saved[1] / "config.json").read_text())["schema_version"] == SCHEMA_VERSION
+
+
 def test_unknown_field_from_a_newer_version_is_an_error(copy):
     directory = copy()
     edit_config(directory, lambda c: c.update(future_loss="contrastive"))
-    with pytest.raises(
-        CheckpointError, match=r"`future_loss` that this version of lerobot_policy_awm_vla .* newer version"
-    ):
+    with pytest.raises(CheckpointError, match=r"`future_loss` unknown to lerobot_policy_awm_vla .* newer"):
         AWMVLAPolicy.from_pretrained(directory)
 
 
-def test_fields_added_since_an_older_version_take_their_documented_values(tmp_path, caplog):
-    """A config.json without the added fields, next to weights of the architecture that version built
-    (`DEFAULTS_BEFORE_FIELD` where a default changed since), loads as that policy: from the directory alone
-    and with the config parsed first, as lerobot-eval --policy.path does."""
-    from lerobot.configs.policies import PreTrainedConfig
-
-    old = tiny_policy(**checkpoint_compat.DEFAULTS_BEFORE_FIELD).eval()
-    old.save_pretrained(tmp_path)
-    edit_config(tmp_path, lambda c: [c.pop(k) for k in checkpoint_compat.ADDED_FIELDS])
-    with caplog.at_level(logging.WARNING, logger="lerobot_awm.policy.checkpoints"):
-        loaded = AWMVLAPolicy.from_pretrained(tmp_path)
-    assert "written by an older plugin version" in caplog.text and "mgda_normalization" in caplog.text
-    defaults = AWMVLAConfig(device="cpu")
-    assert loaded.config.mgda_normalization == defaults.mgda_normalization
-    for name, value in checkpoint_compat.DEFAULTS_BEFORE_FIELD.items():
-        assert getattr(loaded.config, name) == value != getattr(defaults, name)
-    torch.testing.assert_close(actions(loaded), actions(old), rtol=0, atol=0)
-    parsed = PreTrainedConfig.from_pretrained(tmp_path)
-    through_cli = AWMVLAPolicy.from_pretrained(tmp_path, config=parsed)
-    torch.testing.assert_close(actions(through_cli), actions(old), rtol=0, atol=0)
-
-
-def test_a_missing_field_that_changes_the_architecture_is_refused_not_guessed(tmp_path):
-    """An older config without `object_alignment` on an object dataset now means "on": the weights lack the
-    heads."""
-    from policy_helpers import tiny_object_policy
-
-    tiny_object_policy(object_alignment=False).save_pretrained(tmp_path)
-    edit_config(tmp_path, lambda c: c.pop("object_alignment"))
-    with pytest.raises(CheckpointError, match=r"missing tensors `model\.object_alignment\.decoder\."):
-        AWMVLAPolicy.from_pretrained(tmp_path)
-
-
-def test_field_every_version_writes_missing_means_an_incomplete_file(copy):
+def test_a_config_written_before_schemas_is_refused_with_the_version_that_reads_it(copy):
     directory = copy()
-    edit_config(directory, lambda c: c.pop("hidden_dim"))
-    with pytest.raises(CheckpointError, match="lacks field.*`hidden_dim`.*incomplete"):
+    edit_config(directory, lambda c: c.pop("schema_version"))
+    with pytest.raises(CheckpointError, match=r"no `schema_version`.*0\.1\.0 \(commit fdce605\) or earlier"):
         AWMVLAPolicy.from_pretrained(directory)
 
 
-@dataclasses.dataclass
-class ConfigWithDeprecatedFields(AWMVLAConfig):
-    """How a future version keeps old names: deprecated fields listed in RENAMED_FIELDS / REMOVED_FIELDS."""
-
-    target_ema_rate: float | None = None  # deprecated: renamed ema_decay
-    use_legacy_fuser: bool | None = None  # deprecated: removed, only False was kept
-
-
-@pytest.fixture
-def deprecated_fields(monkeypatch):
-    monkeypatch.setitem(checkpoint_compat.RENAMED_FIELDS, "target_ema_rate", "ema_decay")
-    monkeypatch.setitem(
-        checkpoint_compat.REMOVED_FIELDS, "use_legacy_fuser", (False, "the legacy fuser was dropped")
-    )
+def test_another_schema_version_is_refused(copy):
+    directory = copy()
+    edit_config(directory, lambda c: c.update(schema_version=SCHEMA_VERSION + 1))
+    with pytest.raises(CheckpointError, match=f"`schema_version` = {SCHEMA_VERSION + 1}"):
+        AWMVLAPolicy.from_pretrained(directory)
 
 
-def test_renamed_field_is_read_under_its_new_name(deprecated_fields, tmp_path):
-    import draccus
-
-    assert ConfigWithDeprecatedFields(device="cpu", target_ema_rate=0.5).ema_decay == 0.5
-    path = tmp_path / "config.json"
-    path.write_text(json.dumps({"device": "cpu", "target_ema_rate": 0.7}))
-    with draccus.config_type("json"):
-        parsed = draccus.parse(ConfigWithDeprecatedFields, config_path=str(path), args=[])
-    assert parsed.ema_decay == 0.7 and parsed.target_ema_rate is None
-    with pytest.raises(
-        ValueError, match="`target_ema_rate` \\(the old name of `ema_decay`\\) = 0.5 conflicts"
-    ):
-        ConfigWithDeprecatedFields(device="cpu", target_ema_rate=0.5, ema_decay=0.9)
-
-
-def test_removed_field_loads_only_with_the_behaviour_that_was_kept(deprecated_fields):
-    ConfigWithDeprecatedFields(device="cpu", use_legacy_fuser=False)
-    with pytest.raises(ValueError, match="`use_legacy_fuser` = True, a field this version removed"):
-        ConfigWithDeprecatedFields(device="cpu", use_legacy_fuser=True)
-
-
-def test_every_config_field_is_registered_for_compatibility():
-    """A new field must say, in checkpoint_compat.ADDED_FIELDS, why configs written before it still mean the
-    same."""
+@pytest.mark.parametrize(
+    ("retired", "value"),
+    [("vision_keypoints", 0), ("global_target", "camera_tokens"), ("optimizer_eps", 1e-8)],
+)
+def test_a_retired_option_is_refused_naming_it_and_its_last_version(copy, retired, value):
+    """By the policy's loader; draccus, where LeRobot's CLI parses the file first, names the field too."""
     from lerobot.configs.policies import PreTrainedConfig
 
-    base = {f.name for f in dataclasses.fields(PreTrainedConfig)}
-    own = {f.name for f in dataclasses.fields(AWMVLAConfig)} - base
-    registered = (checkpoint_compat.FIRST_VERSION_FIELDS | set(checkpoint_compat.ADDED_FIELDS)
-                  | set(checkpoint_compat.RENAMED_FIELDS) | set(checkpoint_compat.REMOVED_FIELDS))
-    assert own - registered == set(), "register new config fields in checkpoint_compat.ADDED_FIELDS"
-    assert registered - own == set(), "a renamed or removed field must stay a (deprecated) config field"
-    assert set(checkpoint_compat.RENAMED_FIELDS.values()) <= own
-    assert all(reason for reason in checkpoint_compat.ADDED_FIELDS.values())
+    directory = copy()
+    edit_config(directory, lambda c: c.update({retired: value}))
+    expected = rf"`{retired}` retired; the last version that had it is 0\.1\.0 \(commit fdce605\)"
+    with pytest.raises(CheckpointError, match=expected):
+        AWMVLAPolicy.from_pretrained(directory)
+    with pytest.raises(Exception, match=f"`{retired}`"):  # draccus' DecodingError
+        PreTrainedConfig.from_pretrained(directory)
 
 
-def test_resume_config_with_an_unknown_policy_field_names_it(tmp_path):
-    """train_config.json (what --resume reads) is decoded by draccus directly: its own error names the
-    field."""
+def test_a_retired_value_of_a_kept_option_is_refused(copy):
+    from lerobot.configs.policies import PreTrainedConfig
+
+    directory = copy()
+    edit_config(directory, lambda c: c.update(action_context="future_sequence"))
+    with pytest.raises(CheckpointError, match="`action_context` = 'future_sequence' was retired.*0\\.1\\.0"):
+        AWMVLAPolicy.from_pretrained(directory)
+    with pytest.raises(Exception, match="AWMVLAConfig"):  # draccus' error, after our message in the log
+        PreTrainedConfig.from_pretrained(directory)
+    with pytest.raises(ValueError, match="`action_context` = 'future_sequence' was retired.*0\\.1\\.0"):
+        AWMVLAConfig(device="cpu", action_context="future_sequence")
+
+
+def test_every_retired_option_is_gone_from_the_config():
+    fields = {f.name for f in dataclasses.fields(AWMVLAConfig)}
+    assert not fields & set(RETIRED_OPTIONS)
+    assert all(option in fields for option, _ in RETIRED_VALUES)
+
+
+def test_resume_config_with_a_retired_policy_field_names_it(tmp_path):
+    """train_config.json (what --resume reads) is decoded by draccus directly: its own error names it."""
     import draccus
     from lerobot.configs.default import DatasetConfig
     from lerobot.configs.train import TrainPipelineConfig
@@ -275,15 +232,14 @@ def test_resume_config_with_an_unknown_policy_field_names_it(tmp_path):
     cfg.save_pretrained(tmp_path)
     path = tmp_path / "train_config.json"
     data = json.loads(path.read_text())
-    data["policy"]["future_loss"] = "contrastive"
+    data["policy"]["image_shift"] = 4
     path.write_text(json.dumps(data))
-    with pytest.raises(Exception, match="`future_loss`"):  # draccus' DecodingError
+    with pytest.raises(Exception, match="`image_shift`"):  # draccus' DecodingError
         with draccus.config_type("json"):
             draccus.parse(TrainPipelineConfig, config_path=str(path), args=[])
 
 
-def test_an_earlier_mlp_readout_loads_empty_with_a_warning_and_can_be_refit(tmp_path, caplog):
-    """Checkpoints from before the closed-form readout carry an MLP's weights, which cannot give its sums."""
+def test_an_empty_readout_can_be_refit_without_touching_the_other_weights():
     from policy_helpers import tiny_object_policy
     from test_object_alignment import object_batch
 
@@ -291,20 +247,10 @@ def test_an_earlier_mlp_readout_loads_empty_with_a_warning_and_can_be_refit(tmp_
     batch = object_batch(policy)
     policy.train()
     policy.forward(batch)  # the readout observes one batch
-    policy.save_pretrained(tmp_path)
     prefix = "model.object_alignment.readout."
-    tensors = load_file(tmp_path / "model.safetensors")
-    earlier = {name: value for name, value in tensors.items() if not name.startswith(prefix)}
-    earlier |= {f"{prefix}net.0.weight": torch.ones(16, 32), f"{prefix}net.0.bias": torch.ones(16)}
-    save_file(earlier, tmp_path / "model.safetensors")
-    with caplog.at_level(logging.WARNING):
-        loaded = AWMVLAPolicy.from_pretrained(tmp_path)
-    assert "object readout is the MLP of earlier versions" in caplog.text and "refit_readout" in caplog.text
-    readout = loaded.model.object_alignment.readout
+    readout = policy.model.object_alignment.readout
+    readout.reset()
     assert not readout.gram.any() and not readout.moments.any()
-    state = {name: value.clone() for name, value in loaded.state_dict().items()}
-    for name, value in state.items():
-        if not name.startswith(prefix):
-            assert torch.equal(value, policy.state_dict()[name]), name
-    assert loaded.refit_readout([batch, batch]) == 2 and readout.gram.any()
-    assert all(torch.equal(v, loaded.state_dict()[n]) for n, v in state.items() if not n.startswith(prefix))
+    state = {name: value.clone() for name, value in policy.state_dict().items()}
+    assert policy.refit_readout([batch, batch]) == 2 and readout.gram.any()
+    assert all(torch.equal(v, policy.state_dict()[n]) for n, v in state.items() if not n.startswith(prefix))

@@ -33,6 +33,8 @@ CLI_CALLS = [
     ("loss_weighting", "lerobot-train", ["--policy.type=awm_vla", "--policy.loss_weighting=magic"]),
     ("render_size", "lerobot-eval",
      ["--policy.path=unused", "--env.type=awm_metaworld", "--env.render_size=8"]),
+    ("unknown_task", "lerobot-eval",
+     ["--policy.path=unused", "--env.type=awm_metaworld", "--env.task=button-press"]),
 ]
 
 
@@ -147,12 +149,25 @@ def test_train_help_lists_every_field_with_its_explanation(fresh_process):
 @pytest.mark.parametrize(("call", "words"), [
     ("hidden_dim", "`num_heads` = 4; expected a divisor of hidden_dim=130"),
     ("loss_weighting", "`loss_weighting` = 'magic'; expected one of ('fixed', 'mgda', 'mgda_ub')"),
-    ("render_size", "render_size: expected an int in [32, 512] (pixels), got 8"),
 ])
 def test_config_errors_reach_the_cli_user_in_our_words(fresh_process, call, words):
     # draccus would otherwise end with "Couldn't instantiate class ... using the given arguments" alone.
     result = fresh_process["cli"][call]
     assert result["exit"] != 0 and words in result["output"], result
+
+
+@pytest.mark.parametrize(("call", "message"), [
+    ("render_size", ["render_size: expected an int in [32, 512] (pixels), got 8"]),
+    ("unknown_task", ["task: unknown Meta-World task or task set 'button-press'", "task sets: ['all',",
+                      "tasks: ['button-press-topdown',"]),
+])
+def test_env_config_errors_end_lerobot_eval_in_one_line_without_a_traceback(fresh_process, call, message):
+    # lerobot-eval's `env` is not Optional: draccus's "Couldn't instantiate class" escaped as a traceback.
+    result = fresh_process["cli"][call]
+    last_line = result["output"].strip().splitlines()[-1]
+    assert result["exit"] == 1 and last_line.startswith("error: AwmMetaWorldEnv: "), result
+    assert all(words in last_line for words in message), result
+    assert "Traceback" not in result["output"] and result["output"].count(message[0]) == 1, result
 
 
 # --- the fresh process ---------------------------------------------------------------------------------

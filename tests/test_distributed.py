@@ -68,6 +68,12 @@ def _train_all_modes(accelerator) -> dict:
 
     import lerobot_awm.policy.loss_weighting as weighting_module
     import lerobot_awm.policy.objectives as objectives
+    from lerobot_awm.policy.objectives import (
+        TIME_SAMPLING_ALPHA,
+        TIME_SAMPLING_BETA,
+        TIME_SAMPLING_OFFSET,
+        TIME_SAMPLING_SCALE,
+    )
 
     rank, world = accelerator.process_index, accelerator.num_processes
     per_process = GLOBAL_BATCH // world
@@ -115,12 +121,12 @@ def _train_all_modes(accelerator) -> dict:
                         (GLOBAL_BATCH, config.chunk_size, batch["action"].shape[-1]), "cpu"
                     )
                     draws["time"] = sample_time_beta(
-                        GLOBAL_BATCH, "cpu", alpha=config.time_sampling_alpha, beta=config.time_sampling_beta,
-                        scale=config.time_sampling_scale, offset=config.time_sampling_offset,
+                        GLOBAL_BATCH, "cpu", alpha=TIME_SAMPLING_ALPHA, beta=TIME_SAMPLING_BETA,
+                        scale=TIME_SAMPLING_SCALE, offset=TIME_SAMPLING_OFFSET,
                     )
                 local = {k: v[mine] for k, v in batch.items()}
                 tracker, info = update_policy(tracker, policy, local, optimizer,
-                                              config.optimizer_grad_clip_norm, accelerator,
+                                              config.get_optimizer_preset().grad_clip_norm, accelerator,
                                               lr_scheduler=scheduler)
                 record["weights"].append(
                     {k: v for k, v in info.items() if k.startswith(("weight_", "grad_cos_"))}
@@ -270,12 +276,11 @@ def test_without_the_mgda_sync_processes_disagree(runs):
     ) > 10 * PARAM_ATOL
 
 
-@pytest.mark.parametrize("weight_average_decay", [0.0, 0.99])
-def test_fsdp_wrap_units_are_declared_and_never_mix_frozen_and_trainable_weights(weight_average_decay):
+def test_fsdp_wrap_units_are_declared_and_never_mix_frozen_and_trainable_weights():
     from accelerate.utils.dataclasses import get_module_class_from_name
     from policy_helpers import tiny_object_policy
 
-    policy = tiny_object_policy(weight_average_decay=weight_average_decay)
+    policy = tiny_object_policy()
     declared = policy._no_split_modules
     classes = tuple(get_module_class_from_name(policy, name) for name in declared)
     # every name resolves to a module class of the policy

@@ -70,13 +70,14 @@ def test_wrong_noise_shape_is_reported(policy):
         ({"n_action_steps": 20, "chunk_size": 16}, "n_action_steps"),
         ({"loss_weighting": "magic"}, "loss_weighting"),
         ({"ema_decay": 1.5}, "ema_decay"),
-        ({"num_future_tokens": 5, "num_vl_queries": 32, "global_target": "vl_tokens"}, "num_future_tokens"),
+        ({"num_future_tokens": 0}, "num_future_tokens"),
         ({"vision_backbone": "resnet"}, "vision_backbone"),
         ({"vision_backbone": "pretrained"}, "pretrained_vision_model"),
         ({"n_obs_steps": 2}, "n_obs_steps"),
         ({"future_offset": 0}, "future_offset"),
         ({"image_resize_shape": (8, 8)}, "image_resize_shape"),
-        ({"image_shift": -2}, "image_shift"),
+        ({"schema_version": 1}, "schema_version"),
+        ({"action_context": "future_sequence"}, "action_context"),
     ],
 )
 def test_invalid_config_values_name_the_field(overrides, field):

@@ -19,6 +19,8 @@ from policy_helpers import (
     training_batch,
 )
 
+from lerobot_awm.policy.components import language
+
 STATE, ACTION, PAD = "observation.state", "action", f"{IMAGE}_is_pad"
 PRESENT, POSE = "observation.objects.present", "observation.objects.pose"
 
@@ -112,8 +114,9 @@ def test_empty_instructions_are_the_empty_text_with_one_warning(caplog):
     assert "" in fresh.model.instructions._cache and "   " not in fresh.model.instructions._cache
 
 
-def test_overlong_instruction_is_truncated_with_a_warning(caplog):
-    fresh = tiny_policy(max_instruction_tokens=8)
+def test_overlong_instruction_is_truncated_with_a_warning(caplog, monkeypatch):
+    monkeypatch.setattr(language, "MAX_INSTRUCTION_TOKENS", 8)
+    fresh = tiny_policy()
     head = "pick up the red block"
     with caplog.at_level(logging.WARNING, logger="lerobot_awm.policy.components.language"):
         tokens, mask = fresh.model.instructions(

@@ -38,7 +38,7 @@ def _env(task="reach", **kwargs):
 def test_registration_modules_do_not_import_simulators():
     """Modules imported with the package (a static check; test_cli.py does the real import)."""
     heavy = {"mujoco", "metaworld", "gymnasium", "gym_aloha"}
-    modules = ["envs/__init__.py", "envs/suites.py", "envs/config.py", "objects.py"]
+    modules = ["envs/__init__.py", "envs/suites.py", "envs/config.py", "policy/objects.py"]
     modules += [f"envs/metaworld/{name}.py" for name in ("__init__", "config", "tasks")]
     for module in modules:
         tree = ast.parse((Path(lerobot_awm.__file__).parent / module).read_text())

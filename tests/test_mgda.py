@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-_MGDA_PATH = Path(__file__).resolve().parents[1] / "lerobot_awm" / "mgda.py"
+_MGDA_PATH = Path(__file__).resolve().parents[1] / "lerobot_awm" / "policy" / "components" / "mgda.py"
 
 
 def _load_mgda():

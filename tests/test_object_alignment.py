@@ -113,28 +113,11 @@ def test_exact_mode_weights_give_a_common_descent_direction():
     assert cosines["fm_align"] == pytest.approx(expected, abs=1e-6)
 
 
-def test_normalized_step_gives_orthogonal_losses_equal_shares_of_the_step():
-    w = torch.nn.Parameter(torch.ones(3))
-    scales = torch.tensor([4.0, 1.0, 0.5])  # orthogonal gradients 4 e_0, e_1, 0.5 e_2
-    losses = {name: scales[i] * w[i] for i, name in enumerate(["fm", "align", "obj"])}
-    _, plain, _ = combine_losses(losses, "mgda", {}, shared_parameters=[w], normalize="l2")
-    assert list(plain.values()) == pytest.approx([1.0, 1.0, 1.0])  # unit directions: equal lambda
-    _, balanced, _ = combine_losses(losses, "mgda", {}, shared_parameters=[w], normalize="l2",
-                                    step_along_normalized=True)
-    assert sum(balanced.values()) == pytest.approx(3.0)
-    shares = [balanced[name] * float(scales[i]) for i, name in enumerate(balanced)]  # |w_i g_i|
-    assert shares == pytest.approx([shares[0]] * 3)
-    _, unnormalized, _ = combine_losses(losses, "mgda", {}, shared_parameters=[w], normalize="none",
-                                        step_along_normalized=True)
-    _, sener_koltun, _ = combine_losses(losses, "mgda", {}, shared_parameters=[w], normalize="none")
-    assert unnormalized == pytest.approx(sener_koltun)  # n_i = 1: the two conventions agree
-
-
 def test_mgda_ub_weights_come_from_the_shared_layers_output():
     """The logged cosines and weights are those of the losses' gradients w.r.t. the DiT's sequence after
-    block `alignment_layer` (MGDA-UB's z), here with the normalised step."""
+    block `alignment_layer` (MGDA-UB's z), here unnormalised, where the weights differ from a plain sum."""
     torch.manual_seed(0)
-    policy = tiny_object_policy(loss_weighting="mgda_ub", mgda_normalized_step=True)
+    policy = tiny_object_policy(loss_weighting="mgda_ub", mgda_normalization="none")
     batch = object_batch(policy)
     policy.forward(batch)[0].backward()  # DiT blocks start as the identity (zero gates): open them
     torch.optim.Adam(policy.parameters(), lr=1e-2).step()
@@ -152,10 +135,9 @@ def test_mgda_ub_weights_come_from_the_shared_layers_output():
     for i, j in [(0, 1), (0, 2), (1, 2)]:
         expected = torch.nn.functional.cosine_similarity(grads[i], grads[j], dim=0).item()
         assert info[f"grad_cos_{names[i]}_{names[j]}"] == pytest.approx(expected, abs=1e-5)
-    lam = min_norm_weights(grads, normalize="l2").double() / torch.stack([g.norm() for g in grads]).double()
-    expected_weights = (3 * lam / lam.sum()).tolist()
+    expected_weights = (3 * min_norm_weights(grads, normalize="none").double()).tolist()
     assert [info[f"weight_{n}"] for n in names] == pytest.approx(expected_weights, rel=1e-4)
-    assert max(expected_weights) - min(expected_weights) > 0.05  # not the plain sum that "l2" alone gives
+    assert max(expected_weights) - min(expected_weights) > 0.05  # not the plain sum that "l2" gives
 
 
 def test_action_free_batch_trains_only_the_alignment_losses():
@@ -189,10 +171,10 @@ def test_rationale_after_select_action_and_written_per_episode(tmp_path):
     assert len(json.loads((tmp_path / "rationales" / "episode_0000_env0.json").read_text())["chunks"]) == 2
 
 
-def test_rationales_off_leaves_no_rationale():
-    policy = tiny_object_policy(rationales=False)
+def test_a_policy_without_object_alignment_gives_no_rationale():
+    policy = tiny_object_policy(object_alignment=False)
     policy.select_action(inference_batch(policy.config))
-    assert policy.last_rationale is None
+    assert not policy.explains and policy.last_rationale is None
 
 
 def readouts(positions, classes, centers, present=None):

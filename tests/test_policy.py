@@ -7,6 +7,7 @@ import torch
 from policy_helpers import IMAGE, inference_batch, tiny_config, tiny_policy, training_batch
 
 from lerobot_awm import AWMVLAPolicy
+from lerobot_awm.policy.components import language
 
 
 def seeded_forward(policy, batch, seed=0):
@@ -97,18 +98,6 @@ def test_all_future_frames_padded_gives_zero_alignment_loss():
     assert torch.isfinite(loss)
 
 
-def test_last_frame_padding_aligns_frames_near_the_episode_end_with_its_final_frame():
-    policy = tiny_policy(future_padding="last_frame")
-    batch = training_batch(policy.config)
-    batch[f"{IMAGE}_is_pad"][:, 1] = True  # every future lies past the end: LeRobot repeats the final frame
-    _, info = seeded_forward(policy, batch)
-    assert info["align_valid_fraction"] == 1.0 and info["loss_align"] > 0.0
-    changed = {**batch, IMAGE: batch[IMAGE].clone()}
-    changed[IMAGE][0, 1] = torch.rand_like(changed[IMAGE][0, 1])
-    _, info_changed = seeded_forward(policy, changed)
-    assert info_changed["loss_align"] != pytest.approx(info["loss_align"], abs=1e-6)
-
-
 def test_padded_actions_contribute_nothing_to_flow_matching():
     policy = tiny_policy()
     batch = training_batch(policy.config)
@@ -184,8 +173,9 @@ def test_save_and_load_give_identical_actions(tmp_path):
         assert torch.equal(value, loaded.model.target_encoder.state_dict()[name])
 
 
-def test_instruction_embeddings_are_cached_and_bounded():
-    policy = tiny_policy(instruction_cache_size=3)
+def test_instruction_embeddings_are_cached_and_bounded(monkeypatch):
+    monkeypatch.setattr(language, "CACHE_SIZE", 3)
+    policy = tiny_policy()
     embedder = policy.model.instructions
     calls = []
     original = embedder._encode

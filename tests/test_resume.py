@@ -48,7 +48,7 @@ def _train(policy, optimizer, scheduler, accelerator, steps):
     infos = []
     for step in steps:
         tracker, info = update_policy(tracker, policy, _batch(policy.config, step), optimizer,
-                                      policy.config.optimizer_grad_clip_norm, accelerator,
+                                      policy.config.get_optimizer_preset().grad_clip_norm, accelerator,
                                       lr_scheduler=scheduler)
         infos.append(info)
     return infos

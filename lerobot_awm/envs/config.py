@@ -2,16 +2,28 @@
 
 Pure Python on purpose: the env types are registered when the package is imported, and that must not import
 a simulator; `create_envs` imports the suite's env module when lerobot-eval builds its envs.
+
+A bad `--env.*` value ends lerobot-eval (and lerobot-train) with our one-line message and exit code 1, as a
+bad `--policy.*` value ends lerobot-train. LeRobot's parser prints a draccus DecodingError as `error: ...` and
+exits 1, but lets any other error escape as a traceback, and draccus turns a ValueError raised while it
+builds a config into a ParsingError ("Couldn't instantiate class ...") without the message. lerobot-train's
+`policy` and `env` fields are Optional, and draccus's union decoder re-raises every error as a DecodingError;
+lerobot-eval's `env` is not. So while draccus builds an env config, its checks raise the DecodingError
+themselves (draccus passes it on untouched); built in Python, the config raises the ValueError as before.
+(draccus forbids a custom decoder on a choice type such as an env config, which would be the usual hook.)
 """
 
 from __future__ import annotations
 
 import functools
+import inspect
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from draccus.parsers.decoding import decode_dataclass
+from draccus.utils import DecodingError
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig, _make_vec_env_cls
 from lerobot.utils.constants import ACTION
@@ -24,7 +36,17 @@ from lerobot_awm.envs.suites import (
     check_instruction_split,
     check_render_size,
 )
-from lerobot_awm.utils.config_errors import logs_config_errors
+
+
+def _decoded_by_draccus() -> bool:
+    """Whether draccus is building the config being checked (from CLI arguments or a config file): its
+    `decode_dataclass` is on the call stack."""
+    frame = inspect.currentframe()
+    while frame is not None:
+        if frame.f_code is decode_dataclass.__code__:
+            return True
+        frame = frame.f_back
+    return False
 
 
 # kw_only: `episode_length` and `cameras` have no default here, each suite's subclass gives its own. Not
@@ -46,8 +68,23 @@ class AwmSuiteConfig(EnvConfig):
     # `python -m lerobot_awm.envs.outcomes FILE` summarises it per task
     outcomes_file: str | None = None
 
-    @logs_config_errors
     def __post_init__(self) -> None:
+        try:
+            self._check_arguments()
+        except ValueError as error:
+            if _decoded_by_draccus():
+                raise DecodingError((), f"{type(self).__name__}: {error}") from None
+            raise
+        suite = self.suite
+        self.features.setdefault(ACTION, PolicyFeature(type=FeatureType.ACTION, shape=(suite.action_dim,)))
+        self.features_map.setdefault(ACTION, ACTION)
+        layout = suite.observation_layout(suite.parse_cameras(self.cameras), self.render_size)
+        for env_key, (policy_key, shape) in layout.items():
+            kind = FeatureType.VISUAL if env_key.startswith("pixels/") else FeatureType.STATE
+            self.features[env_key] = PolicyFeature(type=kind, shape=shape)
+            self.features_map[env_key] = policy_key
+
+    def _check_arguments(self) -> None:
         suite = self.suite
         suite.resolve_tasks(self.task)
         if self.fps != suite.fps:
@@ -57,13 +94,7 @@ class AwmSuiteConfig(EnvConfig):
         check_instruction_split(self.instruction_split)
         if self.seed_split not in EVALUATION_SEED_SPLITS:
             raise ValueError(f"seed_split: expected one of {EVALUATION_SEED_SPLITS}, got {self.seed_split!r}")
-        self.features.setdefault(ACTION, PolicyFeature(type=FeatureType.ACTION, shape=(suite.action_dim,)))
-        self.features_map.setdefault(ACTION, ACTION)
-        layout = suite.observation_layout(suite.parse_cameras(self.cameras), self.render_size)
-        for env_key, (policy_key, shape) in layout.items():
-            kind = FeatureType.VISUAL if env_key.startswith("pixels/") else FeatureType.STATE
-            self.features[env_key] = PolicyFeature(type=kind, shape=shape)
-            self.features_map[env_key] = policy_key
+        suite.parse_cameras(self.cameras)
 
     @property
     def gym_kwargs(self) -> dict:

@@ -1,9 +1,10 @@
 """What a simulator suite is, in pure Python: tasks, phrasings, cameras, limits, and the registry of suites.
 
-Each suite (`metaworld/`, `aloha/`) has the same files: `tasks.py` (its `Suite` subclass, instance `SUITE`,
-and task records), `config.py` (the registered `--env.type`), `env.py` and `expert.py` (simulator code,
-imported only when an env or expert is built). Registering the env types imports this module and the suites'
-`tasks.py` and `config.py`, never a simulator.
+Each suite (`metaworld/`, `aloha/`) has the same files: `tasks.json` (its tasks, phrasings and task sets,
+as data), `tasks.py` (its `Suite` subclass, instance `SUITE`, and the task records it builds from
+`tasks.json` with `load_tasks`), `config.py` (the registered `--env.type`), `env.py` and `expert.py`
+(simulator code, imported only when an env or expert is built). Registering the env types imports this
+module and the suites' `tasks.py` and `config.py`, never a simulator.
 
 The recorder (and the benchmarks) drive a suite through `SUITE.resolve_tasks(spec)`, `SUITE.make_env(task,
 **kwargs)` and `SUITE.make_expert(env)`; any object with those and `name`, `fps` works. Envs follow LeRobot's
@@ -18,10 +19,12 @@ from __future__ import annotations
 
 import abc
 import importlib
+import json
 import os
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -130,6 +133,30 @@ class SuiteTask(abc.ABC):
         """(K,) float32 class id of every slot, -1 where empty (constant over a task's episodes)."""
         names = self.slot_names()
         return np.array([OBJECT_VOCABULARY.index(n) if n else -1 for n in names], dtype=np.float32)
+
+
+def load_tasks[Task: SuiteTask](
+    path: Path, make_task: Callable[..., Task]
+) -> tuple[dict[str, Task], dict[str, tuple[str, ...]]]:
+    """A suite's `tasks.json` -> (tasks by name, task sets by name).
+
+    The file holds `{"tasks": {name: {<the suite's fields>, "train": [...], "heldout": [...]}}, "suites":
+    {task set: [task, ...]}}`; `make_task(entry, name=, train_instructions=, heldout_instructions=)` builds
+    one task from its entry. Checked here, on import: a phrasing in both splits would put held-out text into
+    training data, and a misspelt task in a task set would otherwise fail only when someone runs that set.
+    """
+    raw = json.loads(path.read_text())
+    tasks: dict[str, Task] = {}
+    for name, entry in raw["tasks"].items():
+        train, heldout = tuple(entry["train"]), tuple(entry["heldout"])
+        if shared := sorted(set(train) & set(heldout)):
+            raise ValueError(f"{path}: task {name!r} has phrasings in both splits: {shared}")
+        tasks[name] = make_task(entry, name=name, train_instructions=train, heldout_instructions=heldout)
+    task_sets = {name: tuple(members) for name, members in raw["suites"].items()}
+    for name, members in task_sets.items():
+        if unknown := [m for m in members if m not in tasks]:
+            raise ValueError(f"{path}: task set {name!r} names unknown tasks {unknown}")
+    return tasks, task_sets
 
 
 class Suite:

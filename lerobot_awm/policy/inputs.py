@@ -22,8 +22,7 @@ ACTION_IS_PAD = f"{ACTION}_is_pad"
 
 @dataclass
 class Frames:
-    """Camera frames of one time step, and which samples have one (False: past the end of the episode, when
-    `future_padding="mask"`)."""
+    """Camera frames of one time step, and which samples have one (False: past the end of the episode)."""
 
     images: dict[str, Tensor]  # camera key -> (B, 3, H, W)
     valid: Tensor  # (B,) bool
@@ -125,7 +124,7 @@ def read_observation(batch: dict, config: AWMVLAConfig, need_future: bool) -> Ob
                 )
             future_images[key] = frames[:, -1]
             pad_key = f"{key}_is_pad"
-            if pad_key in batch and config.future_padding == "mask":
+            if pad_key in batch:
                 future_valid = future_valid & ~batch[pad_key][:, -1].bool()
     future = None
     if need_future:

@@ -4,12 +4,9 @@ lerobot-train calls backward on whatever `forward` returns, so the MGDA weights 
 `torch.autograd.grad(..., retain_graph=True)` and the returned loss is sum_i (detached w_i) * L_i.
 The weights are n * lambda (lambda from the exact min-norm solver over the gradients g_i / n_i, n_i the
 optional normaliser, n losses), so they average 1 like an unweighted sum; this is Sener & Koltun's convention.
-With `step_along_normalized` they are lambda_i / n_i rescaled to average 1 instead: the step then follows the
-min-norm direction of the normalised gradients. The difference matters because the three losses' gradients
-are close to orthogonal (|cosine| <= 0.23 over the shared parameters, <= 0.2 on the encoder's tokens, ~0.01 on
-the DiT's middle layer; benchmarks/mgda_gradients.py): the min-norm point of orthogonal unit vectors weighs
-them equally, so with "l2" Sener & Koltun's weights stay at (1, 1, 1), a plain sum whose step the largest
-gradient dominates, while lambda_i / |g_i| gives every loss the same share of it.
+The three losses' gradients are close to orthogonal (|cosine| <= 0.23 over the shared parameters, <= 0.2 on
+the encoder's tokens, ~0.01 on the DiT's middle layer; benchmarks/mgda_gradients.py), so with "l2" the weights
+stay near (1, 1, 1), a plain sum.
 
 MGDA-UB differentiates the DiT's sequence after block `alignment_layer`, the output of the layers every loss
 shares (Sener & Koltun's z): the action loss reads all of it through the blocks above, the alignment losses
@@ -26,7 +23,7 @@ import torch.distributed as dist
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
-from lerobot_awm.policy.components.mgda import gradient_normalizers, min_norm_weights
+from lerobot_awm.policy.components.mgda import min_norm_weights
 from lerobot_awm.utils.distributed import world_size
 
 LOSS_WEIGHTINGS = ("fixed", "mgda", "mgda_ub")
@@ -60,15 +57,10 @@ def gradient_cosines(names: list[str], grads: list[Tensor]) -> dict[str, float]:
 
 
 def mgda_weights(
-    names: list[str], grads: list[Tensor], losses: list[Tensor], normalize: str, step_along_normalized: bool
+    names: list[str], grads: list[Tensor], losses: list[Tensor], normalize: str
 ) -> dict[str, float]:
-    """Loss weights averaging 1 from the min-norm point of the normalised gradients: n * lambda_i, or with
-    `step_along_normalized` lambda_i / n_i rescaled to average 1 (the step follows the normalised
-    direction)."""
+    """Loss weights averaging 1 from the min-norm point of the normalised gradients: n * lambda_i."""
     lam = min_norm_weights(grads, normalize=normalize, losses=losses).double().cpu()
-    if step_along_normalized:
-        lam = lam / gradient_normalizers(grads, normalize=normalize, losses=losses)
-        lam = lam / lam.sum()
     return {name: len(names) * float(lam[i]) for i, name in enumerate(names)}
 
 
@@ -80,7 +72,6 @@ def combine_losses(
     shared_parameters: list[torch.nn.Parameter] | None = None,
     shared_representation: Tensor | None = None,
     normalize: str = "none",
-    step_along_normalized: bool = False,
 ) -> tuple[Tensor, dict[str, float], dict[str, float]]:
     """Returns the weighted total loss, the weights used and (MGDA) the gradients' pairwise cosines, as
     Python floats for logging.
@@ -100,8 +91,7 @@ def combine_losses(
         else:
             raise ValueError(f"loss_weighting: unknown mode {mode!r}; expected one of {LOSS_WEIGHTINGS}.")
         grads = loss_gradients(losses, wrt)
-        weights = mgda_weights(names, grads, [losses[n].detach() for n in names], normalize,
-                               step_along_normalized)
+        weights = mgda_weights(names, grads, [losses[n].detach() for n in names], normalize)
         cosines = gradient_cosines(names, grads)
     total = sum(weights[name] * losses[name] for name in names)
     return total, weights, cosines
@@ -120,13 +110,10 @@ class LossWeighting:
     step, as DDP does.
     """
 
-    def __init__(
-        self, mode: str, normalize: str, fixed_weights: dict[str, float], step_along_normalized: bool = False
-    ):
+    def __init__(self, mode: str, normalize: str, fixed_weights: dict[str, float]):
         if mode not in LOSS_WEIGHTINGS:
             raise ValueError(f"loss_weighting: unknown mode {mode!r}; expected one of {LOSS_WEIGHTINGS}.")
         self.mode, self.normalize, self.fixed_weights = mode, normalize, fixed_weights
-        self.step_along_normalized = step_along_normalized
 
     def combine(
         self,
@@ -167,7 +154,6 @@ class LossWeighting:
                 shared_parameters=shared_parameters() if self.mode == "mgda" else None,
                 shared_representation=shared_representation,
                 normalize=self.normalize,
-                step_along_normalized=self.step_along_normalized,
             )
         return total, {name: weights.get(name, 0.0) for name in names}, cosines
 
@@ -199,6 +185,5 @@ class LossWeighting:
             grads = torch.cat([g[:, :size] for g, size in zip(gathered, sizes, strict=True)], dim=1) / world
         loss_values = torch.stack([losses[name].detach() for name in names])
         dist.all_reduce(loss_values)
-        weights = mgda_weights(names, list(grads), list(loss_values / world), self.normalize,
-                               self.step_along_normalized)
+        weights = mgda_weights(names, list(grads), list(loss_values / world), self.normalize)
         return weights, gradient_cosines(names, list(grads))

@@ -16,13 +16,10 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from lerobot_awm.policy.components.alignment import ema_update
-from lerobot_awm.policy.components.augmentation import RandomShift
-from lerobot_awm.policy.components.chunk_selection import most_coherent, take
 from lerobot_awm.policy.components.dit import FlowMatchingDiT
-from lerobot_awm.policy.components.language import InstructionEmbedder, pool_instruction
+from lerobot_awm.policy.components.language import InstructionEmbedder
 from lerobot_awm.policy.components.vision import MultiCameraEncoder
 from lerobot_awm.policy.components.vl_encoder import VisionLanguageEncoder
-from lerobot_awm.policy.components.weight_average import WeightAverage
 from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig
 from lerobot_awm.policy.inputs import Frames, Observation, read_actions, read_objects, read_observation
 from lerobot_awm.policy.loss_weighting import LossWeighting
@@ -76,19 +73,14 @@ class AWMVLAModel(nn.Module):
         self.config = config
         first_image = next(iter(config.image_features.values()))
         # Frozen and outside the state dict on purpose (see language.py).
-        self.instructions = InstructionEmbedder(
-            config.language_model_path, config.max_instruction_tokens, config.instruction_cache_size
-        )
+        self.instructions = InstructionEmbedder(config.language_model_path)
         cameras = MultiCameraEncoder(
             camera_keys=list(config.image_features),
             image_shape=tuple(config.image_resize_shape or first_image.shape[1:]),
             backbone=config.vision_backbone,
             pretrained_name=config.pretrained_vision_model,
             cnn_channels=config.cnn_channels,
-            cnn_stage_blocks=config.cnn_stage_blocks,
             out_dim=config.hidden_dim,
-            num_keypoints=config.vision_keypoints,
-            condition_dim=config.hidden_dim if config.vision_instruction_conditioning else 0,
         )
         width = dict(
             dim=config.hidden_dim,
@@ -102,7 +94,6 @@ class AWMVLAModel(nn.Module):
             fuser_layers=config.fuser_layers,
             qformer_layers=config.qformer_layers,
             num_queries=config.num_vl_queries,
-            instruction_pooling=config.vision_instruction_pooling,
             **width,
         )
         self.action_head = FlowMatchingDiT(
@@ -112,13 +103,9 @@ class AWMVLAModel(nn.Module):
             num_future_tokens=config.num_future_tokens,
             num_layers=config.dit_layers,
             alignment_layer=config.alignment_layer,
-            observation_conditioning=config.dit_observation_conditioning,
             action_context=config.action_context,
-            instruction_dim=self.instructions.embed_dim if config.dit_instruction_conditioning else 0,
             **width,
         )
-        # No parameters, so it leaves the initial weights (and old checkpoints' keys) as they were.
-        self.image_shift = RandomShift(config.image_shift)
         self.flow_matching = FlowMatchingObjective(config)
         self.global_alignment = GlobalAlignmentObjective(config) if config.global_alignment else None
         # EMA target g: starts as a copy of the online encoder, never receives gradients.
@@ -130,16 +117,10 @@ class AWMVLAModel(nn.Module):
             if config.object_alignment
             else None
         )
-        self.weight_average = (
-            WeightAverage(self.vl_encoder, self.action_head, config.weight_average_decay)
-            if config.weight_average_decay
-            else None
-        )
         self.loss_weighting = LossWeighting(
             config.loss_weighting,
             config.mgda_normalization,
             {"fm": 1.0, "align": config.global_alignment_weight, "obj": config.object_alignment_weight},
-            step_along_normalized=config.mgda_normalized_step,
         )
 
     def shared_parameters(self) -> list[nn.Parameter]:
@@ -148,86 +129,38 @@ class AWMVLAModel(nn.Module):
 
     @torch.no_grad()
     def update_averages(self) -> None:
-        """After an optimizer step: one EMA step of the target encoder and of the inference weights."""
+        """After an optimizer step: one EMA step of the target encoder."""
         if self.target_encoder is not None:
             ema_update(self.target_encoder, self.vl_encoder, self.config.ema_decay)
-        if self.weight_average is not None:
-            self.weight_average.update(self.vl_encoder, self.action_head)
-
-    def inference_modules(self) -> tuple[VisionLanguageEncoder, FlowMatchingDiT]:
-        """The encoder and DiT that sample actions: the averaged ones where kept, except in training mode."""
-        if self.weight_average is not None and not self.training:
-            return self.weight_average.vl_encoder, self.weight_average.action_head
-        return self.vl_encoder, self.action_head
 
     def _language(self, observation: Observation) -> tuple[Tensor, Tensor]:
         return self.instructions(observation.instructions, self.action_head.action_position.device)
 
-    def _instruction_summary(self, language: tuple[Tensor, Tensor]) -> Tensor | None:
-        """The DiT's instruction input where it reads one: the mean of the frozen token embeddings over the
-        instruction's tokens (B, E), the sentence encoder's own pooling."""
-        if not self.config.dit_instruction_conditioning:
-            return None
-        return pool_instruction(*language)
-
     def sample_actions(
-        self,
-        observation: Observation,
-        noise: Tensor | None = None,
-        future_token_offset: Tensor | None = None,
-        planned: Tensor | None = None,
+        self, observation: Observation, noise: Tensor | None = None, future_token_offset: Tensor | None = None
     ) -> ActionSample:
         """An action chunk by `num_inference_steps` Euler steps from `noise`, with what produced it. Reads the
-        current frame only; the target encoder never runs.
-
-        `planned` (B, L, A): what the chunk being executed planned for the steps this one starts with. With
-        `inference_candidates` > 1 the chunk is the most coherent of that many samples (chunk_selection.py);
-        without a plan (an episode's first chunk) it is one sample, as with one candidate.
-        """
+        current frame only; the target encoder never runs."""
         cfg = self.config
-        encoder, head = self.inference_modules()
-        language = self._language(observation)
-        context = encoder(observation.current.images, *language)  # (B, Q, D)
-        instruction = self._instruction_summary(language)  # (B, E) | None
-        batch_size = observation.batch_size
-        candidates = cfg.inference_candidates if planned is not None else 1
-        if candidates > 1:
-            expected = (batch_size, cfg.chunk_size - cfg.n_action_steps, cfg.action_feature.shape[0])
-            if tuple(planned.shape) != expected:
-                raise ValueError(f"awm_vla: `planned` has shape {tuple(planned.shape)}; expected {expected}.")
-            if noise is not None:
-                raise ValueError("awm_vla: pass `noise` or `planned`, not both (candidates draw their own).")
-
-        def per_candidate(tensor: Tensor | None) -> Tensor | None:
-            """(B, ...) -> (B * N, ...): every candidate reads the same observation."""
-            return tensor if tensor is None or candidates == 1 else tensor.repeat_interleave(candidates, 0)
-
-        state, dit_context, instruction = map(per_candidate, (observation.state, context, instruction))
-        broadcast = future_token_offset is not None and future_token_offset.shape[0] != batch_size
-        offset = future_token_offset if broadcast else per_candidate(future_token_offset)  # (1 | B * N, M, D)
-        device = state.device
+        context = self.vl_encoder(observation.current.images, *self._language(observation))  # (B, Q, D)
+        state = observation.state
         shape = (state.shape[0], cfg.chunk_size, cfg.action_feature.shape[0])
         if noise is None:
-            noise = sample_noise(shape, device) * cfg.inference_noise_scale
+            noise = sample_noise(shape, state.device)
         elif tuple(noise.shape) != shape:
             raise ValueError(f"awm_vla: `noise` has shape {tuple(noise.shape)}; expected {shape}.")
         activations: list[Tensor] = []
+        head = self.action_head
         # A separate world part depends on neither the noise nor the time: once for every step
-        world = head.world(state, dit_context, offset, instruction) if head.world_is_separate else None
+        world = head.world(state, context, future_token_offset) if head.world_is_separate else None
 
         def velocity(x_t: Tensor, time: Tensor) -> Tensor:
-            out = head(state, x_t, time, dit_context, offset, world=world, instruction=instruction)
+            out = head(state, x_t, time, context, future_token_offset, world=world)
             activations.append(out.future_activations)
             return out.velocity
 
-        actions = euler_integrate(velocity, noise.to(device), cfg.num_inference_steps)  # (B * N, T, A)
-        future = activations[-1]  # (B * N, M, D)
-        if candidates > 1:
-            actions = actions.unflatten(0, (batch_size, candidates))  # (B, N, T, A)
-            chosen = most_coherent(actions, planned)  # (B,)
-            actions = take(actions, chosen)  # (B, T, A)
-            future = take(future.unflatten(0, (batch_size, candidates)), chosen)  # (B, M, D)
-        return ActionSample(actions, future, context)
+        actions = euler_integrate(velocity, noise.to(state.device), cfg.num_inference_steps)  # (B, T, A)
+        return ActionSample(actions, activations[-1], context)
 
     def compute_loss(self, batch: dict) -> tuple[Tensor, dict[str, float]]:
         """Flow matching plus the alignment losses, combined by the loss weighting.
@@ -242,13 +175,11 @@ class AWMVLAModel(nn.Module):
             )
         observation = read_observation(batch, cfg, need_future=cfg.uses_future_frames)
         language = self._language(observation)
-        shifted = self.image_shift.shift_cameras(observation.current.images)
-        context = self.vl_encoder(shifted, *language)  # (B, Q, D)
+        context = self.vl_encoder(observation.current.images, *language)  # (B, Q, D)
         targets = None if action_free else read_actions(batch, cfg, observation.batch_size)
         shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
         noised = self.flow_matching.noise(targets, shape, observation.state.device)
-        instruction = self._instruction_summary(language)  # (B, E) | None
-        dit = self.action_head(observation.state, noised.noisy, noised.time, context, instruction=instruction)
+        dit = self.action_head(observation.state, noised.noisy, noised.time, context)
 
         def encode_target(frames: Frames) -> TargetView:
             with torch.no_grad():

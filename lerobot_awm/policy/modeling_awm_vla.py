@@ -6,21 +6,15 @@ and samples actions.
 
 from __future__ import annotations
 
-import os
 from collections import deque
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
-from lerobot_awm.policy.checkpoints import (
-    add_digest,
-    check_config_file,
-    checkpoint_config_file,
-    load_verified_state_dict,
-)
-from lerobot_awm.policy.components.encoder_init import initialise_encoder
+from lerobot_awm.policy.checkpoints import add_digest, checkpoint_config_file, load_verified_state_dict
 from lerobot_awm.policy.components.rationale import RationaleLog, decode_rationales
+from lerobot_awm.policy.config_schema import check_config_file
 from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig, camera_name
 from lerobot_awm.policy.inputs import read_observation
 from lerobot_awm.policy.model import AWMVLAModel, WorldModelProbe
@@ -34,21 +28,14 @@ class AWMVLAPolicy(PreTrainedPolicy):
     name = "awm_vla"
     # FSDP wrap units (accelerate's TRANSFORMER_BASED_WRAP reads `_no_split_modules`): each transformer block,
     # and each vision-language encoder as a whole, so the frozen EMA target never shares a flat parameter with
-    # trainable weights (FSDP needs one requires_grad per unit unless use_orig_params=True); the averaged
-    # inference weights, where kept, are one more unit (see __init__).
+    # trainable weights (FSDP needs one requires_grad per unit unless use_orig_params=True).
     _no_split_modules = ["VisionLanguageEncoder", "SelfAttentionBlock", "QFormerBlock", "AdaLNDiTBlock"]
 
-    def __init__(self, config: AWMVLAConfig, *, initialise_encoder_from_path: bool = True, **kwargs):
-        """`initialise_encoder_from_path=False` skips `config.encoder_init_path` (from_pretrained passes it:
-        the checkpoint's own weights replace the initial ones)."""
+    def __init__(self, config: AWMVLAConfig, **kwargs):
         super().__init__(config)
         config.validate_features()
         self.config = config
         self.model = AWMVLAModel(config)
-        if self.model.weight_average is not None:
-            self._no_split_modules = [*type(self)._no_split_modules, "WeightAverage"]
-        if config.encoder_init_path and initialise_encoder_from_path:
-            initialise_encoder(self.model.vl_encoder, self.model.target_encoder, config)
         self._last_future_activations: Tensor | None = None
         self._last_rationale: list[dict] | None = None
         self._rationale_log = RationaleLog(config.rationale_dir) if config.rationale_dir else None
@@ -64,15 +51,13 @@ class AWMVLAPolicy(PreTrainedPolicy):
         return self.model.compute_loss(batch)
 
     def update(self) -> None:
-        """Called by lerobot-train after every optimizer step: move the EMA target towards the encoder, and
-        the inference weights' average (`weight_average_decay`) towards the trained weights."""
+        """Called by lerobot-train after every optimizer step: move the EMA target towards the encoder."""
         self.model.update_averages()
 
     # --- inference -----------------------------------------------------------------------------------
 
     def reset(self) -> None:
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
-        self._planned_actions: Tensor | None = None  # (B, chunk - n, A): the chunk's actions not executed
         if self._rationale_log is not None:
             self._rationale_log.new_episode()
 
@@ -85,10 +70,8 @@ class AWMVLAPolicy(PreTrainedPolicy):
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         self.eval()
         if self.needs_new_chunk:
-            chunk = self.predict_action_chunk(batch, planned=self._planned_actions, **kwargs)  # (B, T, A)
-            executed = self.config.n_action_steps
-            self._planned_actions = chunk[:, executed:]
-            self._action_queue.extend(chunk[:, :executed].transpose(0, 1))
+            chunk = self.predict_action_chunk(batch, **kwargs)  # (B, T, A)
+            self._action_queue.extend(chunk[:, : self.config.n_action_steps].transpose(0, 1))
         return self._action_queue.popleft()
 
     @torch.no_grad()
@@ -97,7 +80,6 @@ class AWMVLAPolicy(PreTrainedPolicy):
         batch: dict[str, Tensor],
         noise: Tensor | None = None,
         future_token_offset: Tensor | None = None,
-        planned: Tensor | None = None,
         **kwargs,
     ) -> Tensor:
         """Sample an action chunk (B, chunk_size, action_dim) with `num_inference_steps` Euler steps.
@@ -105,12 +87,10 @@ class AWMVLAPolicy(PreTrainedPolicy):
         Reads only the current frame: a time axis, if present, is cut to its first entry, and the target
         encoder never runs. `future_token_offset` (1 or B, M, D) is added to the future-token activations
         at the alignment layer (an intervention on the world model's prediction: what the actions owe to it).
-        `planned` (B, chunk_size - n_action_steps, A), the previous chunk's actions not executed, picks the
-        most coherent of `inference_candidates` samples (`select_action` passes it).
         """
         self.eval()
         observation = read_observation(batch, self.config, need_future=False)
-        sample = self.model.sample_actions(observation, noise, future_token_offset, planned)
+        sample = self.model.sample_actions(observation, noise, future_token_offset)
         self._last_future_activations = sample.future_activations
         self._last_rationale = None
         if self.explains and self._rationale_log is not None:
@@ -143,7 +123,8 @@ class AWMVLAPolicy(PreTrainedPolicy):
 
     @property
     def explains(self) -> bool:
-        return bool(self.config.object_alignment and self.config.rationales)
+        """Rationales need the object decoder, which object alignment trains."""
+        return bool(self.config.object_alignment)
 
     @property
     def last_future_activations(self) -> Tensor | None:
@@ -160,9 +141,7 @@ class AWMVLAPolicy(PreTrainedPolicy):
         if self._last_rationale is None and self.explains and self._last_future_activations is not None:
             now, future = self.decode_objects(self._last_future_activations)
             cameras = [camera_name(key) for key in self.config.box_camera_keys()]
-            self._last_rationale = decode_rationales(
-                now, future, cameras, self.config.rationale_move_threshold
-            )
+            self._last_rationale = decode_rationales(now, future, cameras)
         return self._last_rationale
 
     def decode_objects(self, future_activations: Tensor) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
@@ -179,17 +158,11 @@ class AWMVLAPolicy(PreTrainedPolicy):
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *, config=None, **kwargs):
-        """LeRobot's from_pretrained, after checking the checkpoint's config.json against this plugin
-        version (unknown fields, fields of older versions, which get the values they meant then); the
-        weights then load strictly. See checkpoint_compat.py."""
+        """LeRobot's from_pretrained, after checking that the checkpoint's config.json has this plugin's
+        schema (config_schema.py); the weights then load strictly (checkpoints.py)."""
         config_file = checkpoint_config_file(pretrained_name_or_path, kwargs)
         if config_file is not None:
-            earlier_values = check_config_file(config_file, cls.config_class)
-            if config is None:  # built here, so that LeRobot passes the keyword below to __init__ only
-                config = cls.config_class.from_pretrained(os.path.dirname(config_file))
-            for name, value in earlier_values.items():
-                setattr(config, name, value)
-            kwargs["initialise_encoder_from_path"] = False
+            check_config_file(config_file, cls.config_class)
         return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     def _save_pretrained(self, save_directory, state_dict=None) -> None:
@@ -203,7 +176,7 @@ class AWMVLAPolicy(PreTrainedPolicy):
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
         """Always strict: a truncated, corrupted, incomplete or mismatched file raises a CheckpointError
         (LeRobot's strict=False would leave the missing parts randomly initialised). See
-        checkpoint_compat.py."""
+        checkpoints.py."""
         from lerobot.utils.device_utils import resolve_safetensors_device
 
         load_verified_state_dict(model, model_file, resolve_safetensors_device(map_location))

@@ -38,6 +38,13 @@ from lerobot_awm.policy.components.vision import TokenLayout
 from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig
 from lerobot_awm.policy.inputs import ActionTargets, Frames, ObjectAnnotations, Observation, read_objects
 
+# Flow-matching times are Beta(1.5, 1.0) * 0.999 + 0.001 (pi0's and GR00T's schedule): weighted towards the
+# noisy end, and never exactly at the data.
+TIME_SAMPLING_ALPHA = 1.5
+TIME_SAMPLING_BETA = 1.0
+TIME_SAMPLING_SCALE = 0.999
+TIME_SAMPLING_OFFSET = 0.001
+
 
 class TargetView(NamedTuple):
     """The EMA target encoder's view of one frame (computed without gradient)."""
@@ -87,15 +94,14 @@ class FlowMatchingObjective(nn.Module):
         """A noised chunk for the DiT; an action-free batch (video only) runs on pure noise at time 1."""
         if targets is None:
             return NoisedActions(sample_noise(shape, device), torch.ones(shape[0], device=device), None, None)
-        cfg = self.config
         noise = sample_noise(targets.actions.shape, targets.actions.device)
         time = sample_time_beta(
             shape[0],
             targets.actions.device,
-            alpha=cfg.time_sampling_alpha,
-            beta=cfg.time_sampling_beta,
-            scale=cfg.time_sampling_scale,
-            offset=cfg.time_sampling_offset,
+            alpha=TIME_SAMPLING_ALPHA,
+            beta=TIME_SAMPLING_BETA,
+            scale=TIME_SAMPLING_SCALE,
+            offset=TIME_SAMPLING_OFFSET,
         )  # (B,)
         t = time[:, None, None]
         return NoisedActions(
@@ -110,15 +116,14 @@ class FlowMatchingObjective(nn.Module):
 
 
 class GlobalAlignmentObjective(nn.Module):
-    """L_align (FLARE): projected future-token activations vs the centred EMA embedding of the future, either
-    its vision-language tokens or its camera tokens (`global_target`)."""
+    """L_align (FLARE): projected future-token activations vs the centred EMA target's camera tokens of the
+    future frame: the scene alone, before the instruction (the same now and H steps ahead) is fused in."""
 
     name = "align"
 
     def __init__(self, config: AWMVLAConfig):
         super().__init__()
         self.num_future_tokens = config.num_future_tokens
-        self.source = config.global_target
         self.projector = FutureProjector(config.hidden_dim, config.hidden_dim)
         self.centering = TargetCentering((config.num_future_tokens, config.hidden_dim))
 
@@ -128,8 +133,7 @@ class GlobalAlignmentObjective(nn.Module):
     def targets(self, view: TargetView, valid: Tensor) -> tuple[Tensor, Tensor]:
         """The raw target, pooled to one per future token (B, M, D), and the same centred (running mean
         updated in training mode only)."""
-        tokens = view.embedding if self.source == "vl_tokens" else view.camera_tokens  # (B, Q or Nv, D)
-        raw = pool_targets(tokens, self.num_future_tokens)  # (B, M, D)
+        raw = pool_targets(view.camera_tokens, self.num_future_tokens)  # (B, M, D)
         return raw, self.centering(raw, valid)
 
     def forward(self, step: TrainingPass) -> ObjectiveOutput:

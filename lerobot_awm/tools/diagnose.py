@@ -47,6 +47,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from lerobot_awm.policy.components.alignment import target_spread
+from lerobot_awm.policy.components.rationale import MOVE_THRESHOLD
 from lerobot_awm.policy.objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT
 from lerobot_awm.tools.faithfulness import GRIPPER_CLASS, swap_faithfulness
 from lerobot_awm.tools.metrics import (
@@ -134,7 +135,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
         "seed": seed,
         "horizon": cfg.future_offset,
         "world_model": world_model,
-        "token_probe": token_probe_report(tokens, annotated, episodes, cfg.rationale_move_threshold),
+        "token_probe": token_probe_report(tokens, annotated, episodes, MOVE_THRESHOLD),
     }
     if not world_model:
         return report
@@ -159,7 +160,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
                 np.concatenate(predicted_now),
                 np.concatenate(predicted_future),
                 np.concatenate(present),
-                cfg.rationale_move_threshold,
+                MOVE_THRESHOLD,
             )
         )
         # What the encoders know of the scene: object positions now, read linearly from their tokens.

@@ -32,7 +32,7 @@ from lerobot.policies.factory import make_pre_post_processors
 from tqdm import tqdm
 
 from lerobot_awm.envs.suites import parse_suite_spec
-from lerobot_awm.policy.components.rationale import box_centers, draw_rationale
+from lerobot_awm.policy.components.rationale import MOVE_THRESHOLD, box_centers, draw_rationale
 from lerobot_awm.policy.configuration_awm_vla import camera_name
 from lerobot_awm.policy.inputs import TASK
 from lerobot_awm.policy.modeling_awm_vla import AWMVLAPolicy
@@ -90,7 +90,7 @@ def explain(
     preprocessor, postprocessor = make_pre_post_processors(policy.config, pretrained_path=policy_path)
     suite, tasks = parse_suite_spec(suite_spec)
     horizon = policy.config.future_offset
-    threshold = policy.config.rationale_move_threshold
+    threshold = MOVE_THRESHOLD
     cameras = [camera_name(k) for k in policy.config.box_camera_keys()]
     trained_cameras = [camera_name(k) for k in policy.config.image_features]  # render what the policy saw
     image_size = next(iter(policy.config.image_features.values())).shape[-1]

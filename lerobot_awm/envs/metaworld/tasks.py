@@ -7,11 +7,10 @@ are data, in `tasks.json`.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from lerobot_awm.envs.suites import Suite, SuiteTask
+from lerobot_awm.envs.suites import Suite, SuiteTask, load_tasks
 
 NUM_SLOTS = 4  # gripper, object, second object, goal
 # Goal-choice scenes draw two goal markers of these colours; the task names the one to use.
@@ -49,28 +48,21 @@ class MetaWorldTask(SuiteTask):
         return ("gripper", *(o[0] if o else None for o in self.objects), "goal")
 
 
-
-def _load() -> tuple[dict[str, MetaWorldTask], dict[str, tuple[str, ...]]]:
-    raw = json.loads(Path(__file__).with_name("tasks.json").read_text())
-    tasks = {
-        name: MetaWorldTask(
-            name=name,
-            env_name=t["env"],
-            expert=t["expert"],
-            objects=tuple(tuple(o) if o else None for o in t["objects"]),
-            second_object_site=t.get("second_object_site"),
-            goal_site=t["goal_site"],
-            goal_choice=t.get("goal_choice"),
-            goal_scene=t.get("goal_scene"),
-            train_instructions=tuple(t["train"]),
-            heldout_instructions=tuple(t["heldout"]),
-        )
-        for name, t in raw["tasks"].items()
-    }
-    return tasks, {name: tuple(members) for name, members in raw["suites"].items()}
+def _task_from_entry(entry: dict, **common) -> MetaWorldTask:
+    return MetaWorldTask(
+        **common,
+        env_name=entry["env"],
+        expert=entry["expert"],
+        objects=tuple(tuple(o) if o else None for o in entry["objects"]),
+        second_object_site=entry.get("second_object_site"),
+        goal_site=entry["goal_site"],
+        goal_choice=entry.get("goal_choice"),
+        goal_scene=entry.get("goal_scene"),
+    )
 
 
-TASKS, SUITES = _load()  # SUITES: Meta-World's named task sets (`mt10`, `mt12` = `all`, `easy3`, ...)
+# SUITES: Meta-World's named task sets (`mt10`, `mt12` = `all`, `easy3`, ...)
+TASKS, SUITES = load_tasks(Path(__file__).with_name("tasks.json"), _task_from_entry)
 
 
 class MetaWorldSuite(Suite):

@@ -73,8 +73,7 @@ def target_spread(targets: Tensor, valid: Tensor) -> float:
 def pool_targets(targets: Tensor, num_tokens: int) -> Tensor:
     """Average consecutive target tokens so that there is one per future token: (B, Q, D) -> (B, M, D).
 
-    Equal groups when M divides Q (the vision-language tokens, as the config requires); otherwise contiguous
-    groups of nearly equal size (camera tokens, row-major per camera)."""
+    Contiguous groups of nearly equal size (camera tokens are row-major per camera)."""
     return F.adaptive_avg_pool1d(targets.transpose(1, 2), num_tokens).transpose(1, 2)
 
 

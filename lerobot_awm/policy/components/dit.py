@@ -21,27 +21,21 @@ class FlowMatchingDiT(nn.Module):
     """Predicts the flow-matching velocity of a noised action chunk.
 
     Also returns the hidden sequence after block `alignment_layer`, where the future-token activations
-    are read for alignment (FLARE reads after block 6 of 8). With `observation_conditioning` every block's
-    adaptive norm reads the pooled vision-language tokens and the state besides the time (Diffusion Policy's
-    FiLM conditioning), so the observation shapes every block directly, not only through cross-attention.
-    With `instruction_dim` they also read a projection of the pooled instruction embedding (FiLM on language,
-    as language-conditioned policies such as RT-1 condition on it): the vision-language tokens are dominated
-    by the scene, so a goal that only the words name would otherwise reach the actions faintly.
+    are read for alignment (FLARE reads after block 6 of 8). Every block's adaptive norm reads the pooled
+    vision-language tokens and the state besides the time (Diffusion Policy's FiLM conditioning), so the
+    observation shapes every block directly, not only through cross-attention.
 
     `action_context="future_tokens"` makes the world model the actions' only view of the scene: blocks up to
     `alignment_layer` run on [state | future tokens] alone (they read the vision-language tokens, not the
     noise or the time), and the blocks after it run on [state | noised action chunk], conditioned on the time
     and the state, with their cross-attention reading the future tokens at the alignment layer instead of the
     vision-language tokens. Whatever the actions know of the scene then passes through the activations
-    that the alignment losses shape and the rationale reads. `action_context="future_sequence"` keeps that
-    world part and runs the action blocks on [state | future tokens | noised action chunk]: each of them
-    then reads the future tokens by self-attention, not only the cross-attention blocks among them.
+    that the alignment losses shape and the rationale reads.
     """
 
     def __init__(self, *, state_dim: int, action_dim: int, chunk_size: int, num_future_tokens: int, dim: int,
                  num_heads: int, mlp_ratio: float, dropout: float, num_layers: int, alignment_layer: int,
-                 observation_conditioning: bool = False, action_context: str = "observation",
-                 instruction_dim: int = 0):
+                 action_context: str = "observation"):
         super().__init__()
         self.num_future_tokens = num_future_tokens
         self.alignment_layer = alignment_layer
@@ -60,24 +54,14 @@ class FlowMatchingDiT(nn.Module):
         )
         self.out_norm = nn.LayerNorm(dim, elementwise_affine=False)
         self.action_out = nn.Linear(dim, action_dim)
-        self.observation_embed = (
-            nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim)) if observation_conditioning else None
-        )
-        self.instruction_embed = (
-            nn.Sequential(nn.LayerNorm(instruction_dim), nn.Linear(instruction_dim, dim))
-            if instruction_dim
-            else None
-        )
+        self.observation_embed = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim))
 
     def shared_parameters(self) -> list[nn.Parameter]:
         """The parameters that every loss reaches: everything up to block `alignment_layer` (exact MGDA)."""
         shared = list(self.state_proj.parameters())
         if self.action_context == "observation":  # the actions and the time enter the blocks every loss reads
             shared += [*self.action_in.parameters(), self.action_position, *self.time_embed.parameters()]
-        if self.observation_embed is not None:
-            shared.extend(self.observation_embed.parameters())
-        if self.instruction_embed is not None:
-            shared.extend(self.instruction_embed.parameters())
+        shared.extend(self.observation_embed.parameters())
         if self.future_tokens is not None:
             shared.append(self.future_tokens)
         for block in self.blocks[: self.alignment_layer]:
@@ -86,36 +70,22 @@ class FlowMatchingDiT(nn.Module):
 
     @property
     def world_is_separate(self) -> bool:
-        """Whether the future tokens are computed apart from the actions (every `action_context` but
-        "observation"): then they depend on neither the noise nor the time, and sampling computes them once
+        """Whether the future tokens are computed apart from the actions (`action_context="future_tokens"`):
+        then they depend on neither the noise nor the time, and sampling computes them once
         per chunk."""
         return self.action_context != "observation"
 
-    def world(self, state: Tensor, context: Tensor, future_token_offset: Tensor | None = None,
-              instruction: Tensor | None = None) -> Tensor:
+    def world(self, state: Tensor, context: Tensor, future_token_offset: Tensor | None = None) -> Tensor:
         """[state | future tokens] after block `alignment_layer` (B, 1 + M, D), for `world_is_separate`."""
         state_token = self.state_proj(state)  # (B, D)
         x = torch.cat([state_token.unsqueeze(1), self.future_tokens.expand(state.shape[0], -1, -1)], dim=1)
         no_time = torch.zeros_like(state_token)  # (B, D): world blocks read neither the noise nor the time
-        conditioning = self._conditioning(no_time, state_token, context, instruction)
+        conditioning = self._conditioning(no_time, state_token, context)
         return self._to_alignment_layer(x, conditioning, context, future_token_offset)
 
-    def _conditioning(
-        self, time_embedding: Tensor, state_token: Tensor, context: Tensor, instruction: Tensor | None
-    ) -> Tensor:
-        """What the adaptive norms read (B, D): the time embedding, plus the observation and the instruction
-        where built so."""
-        conditioning = time_embedding
-        if self.observation_embed is not None:
-            conditioning = conditioning + self.observation_embed(context.mean(dim=1)) + state_token
-        if self.instruction_embed is not None:
-            if instruction is None:
-                raise ValueError(
-                    "FlowMatchingDiT: built with instruction conditioning; expected `instruction` (B, E), "
-                    "the pooled instruction embedding."
-                )
-            conditioning = conditioning + self.instruction_embed(instruction)
-        return conditioning
+    def _conditioning(self, time_embedding: Tensor, state_token: Tensor, context: Tensor) -> Tensor:
+        """What the adaptive norms read (B, D): the time embedding, the pooled observation and the state."""
+        return time_embedding + self.observation_embed(context.mean(dim=1)) + state_token
 
     def _to_alignment_layer(
         self, x: Tensor, conditioning: Tensor, context: Tensor, future_token_offset: Tensor | None
@@ -129,10 +99,8 @@ class FlowMatchingDiT(nn.Module):
         return x
 
     def forward(self, state: Tensor, noisy_actions: Tensor, time: Tensor, context: Tensor,
-                future_token_offset: Tensor | None = None, world: Tensor | None = None,
-                instruction: Tensor | None = None) -> DiTOutput:
-        """state: (B, S); noisy_actions: (B, chunk, A); time: (B,); context: (B, Q, D); instruction: (B, E),
-        read where built with `instruction_dim`.
+                future_token_offset: Tensor | None = None, world: Tensor | None = None) -> DiTOutput:
+        """state: (B, S); noisy_actions: (B, chunk, A); time: (B,); context: (B, Q, D).
 
         `future_token_offset` (1 or B, M, D) is added to the future-token activations after block
         `alignment_layer`, where the rationale reads them and the later blocks read them from: an intervention
@@ -143,23 +111,18 @@ class FlowMatchingDiT(nn.Module):
         state_token = self.state_proj(state)  # (B, D)
         actions = self.action_in(noisy_actions) + self.action_position  # (B, chunk, D)
         if self.world_is_separate:
-            aligned_hidden = (
-                world if world is not None else self.world(state, context, future_token_offset, instruction)
-            )
+            aligned_hidden = world if world is not None else self.world(state, context, future_token_offset)
             # (B, M, D): the action blocks' only view of the scene (not the state token's world-block output,
             # which would pass the scene around the future tokens)
             context = aligned_hidden[:, 1:]
             conditioning = self.time_embed(time) + state_token  # (B, D)
-            prefix = [state_token.unsqueeze(1)]  # (B, 1, D)
-            if self.action_context == "future_sequence":
-                prefix.append(context)  # (B, M, D)
-            x = torch.cat([*prefix, actions], dim=1)  # (B, 1 [+ M] + chunk, D)
+            x = torch.cat([state_token.unsqueeze(1), actions], dim=1)  # (B, 1 + chunk, D)
         else:
             parts = [state_token.unsqueeze(1)]  # (B, 1, D)
             if self.future_tokens is not None:
                 parts.append(self.future_tokens.expand(state.shape[0], -1, -1))  # (B, M, D)
             x = torch.cat([*parts, actions], dim=1)  # (B, 1 + M + chunk, D)
-            conditioning = self._conditioning(self.time_embed(time), state_token, context, instruction)
+            conditioning = self._conditioning(self.time_embed(time), state_token, context)
             x = self._to_alignment_layer(x, conditioning, context, future_token_offset)
             aligned_hidden = x
         for block in self.blocks[self.alignment_layer :]:

@@ -13,9 +13,12 @@ from collections import OrderedDict
 from functools import lru_cache
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
 logger = logging.getLogger(__name__)
+
+MAX_INSTRUCTION_TOKENS = 32  # word pieces kept per instruction, [CLS] and [SEP] included
+CACHE_SIZE = 4096  # distinct instructions whose embeddings stay in memory (LRU)
 
 
 def default_language_model_path() -> str:
@@ -42,10 +45,8 @@ def _load_frozen_encoder(path: str):
 class InstructionEmbedder:
     """Maps instruction strings to frozen per-token embeddings `(B, T, E)` and a validity mask `(B, T)`."""
 
-    def __init__(self, model_path: str | None, max_tokens: int, cache_size: int):
+    def __init__(self, model_path: str | None):
         self.model_path = model_path or default_language_model_path()
-        self.max_tokens = max_tokens
-        self.cache_size = cache_size
         self.tokenizer, self.model = _load_frozen_encoder(self.model_path)
         self.embed_dim: int = self.model.config.hidden_size
         self._cache: OrderedDict[str, Tensor] = OrderedDict()  # instruction -> (T_i, E) on CPU
@@ -60,14 +61,12 @@ class InstructionEmbedder:
                 logger.warning(
                     "awm_vla: empty `task` (instruction); the policy is conditioned on the empty text."
                 )
-            elif len(self.tokenizer.tokenize(text)) > self.max_tokens - 2:
+            elif len(self.tokenizer.tokenize(text)) > MAX_INSTRUCTION_TOKENS - 2:
                 logger.warning(
-                    "Instruction longer than max_instruction_tokens=%d is truncated: %r",
-                    self.max_tokens,
-                    text,
+                    "Instruction longer than %d word pieces is truncated: %r", MAX_INSTRUCTION_TOKENS, text
                 )
         tokens = self.tokenizer(
-            texts, padding=True, truncation=True, max_length=self.max_tokens, return_tensors="pt"
+            texts, padding=True, truncation=True, max_length=MAX_INSTRUCTION_TOKENS, return_tensors="pt"
         )
         hidden = self.model(**tokens).last_hidden_state.float()  # (N, T, E)
         lengths = tokens["attention_mask"].sum(dim=1)
@@ -81,7 +80,7 @@ class InstructionEmbedder:
         for text in instructions:
             self._cache.move_to_end(text)
         per_text = [self._cache[text] for text in instructions]
-        while len(self._cache) > self.cache_size:
+        while len(self._cache) > CACHE_SIZE:
             self._cache.popitem(last=False)
         longest = max(e.shape[0] for e in per_text)
         embeddings = torch.zeros(len(per_text), longest, self.embed_dim)
@@ -98,24 +97,3 @@ def pool_instruction(tokens: Tensor, valid: Tensor) -> Tensor:
     weights = valid.unsqueeze(-1).to(tokens.dtype)  # (B, T, 1)
     return (tokens * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1.0)
 
-
-class AttentionPooling(nn.Module):
-    """One vector per instruction (B, E) as a learned query's attention over its frozen token embeddings.
-
-    The query starts at zero, where the attention is uniform and this is `pool_instruction`'s mean; training
-    can then weight the words that decide the task. In the mean the goal's colour is a small direction beside
-    the phrasing (benchmarks/instruction_similarity.py: the same sentence with the other colour has cosine
-    0.87, two phrasings naming one colour 0.45).
-    """
-
-    def __init__(self, embed_dim: int):
-        super().__init__()
-        self.keys = nn.Linear(embed_dim, embed_dim, bias=False)
-        self.query = nn.Parameter(torch.zeros(embed_dim))
-
-    def forward(self, tokens: Tensor, valid: Tensor) -> Tensor:
-        """tokens: (B, T, E) frozen token embeddings; valid: (B, T). Returns (B, E)."""
-        scores = self.keys(tokens) @ self.query / tokens.shape[-1] ** 0.5  # (B, T)
-        scores = scores.masked_fill(~valid, torch.finfo(scores.dtype).min)
-        weights = scores.softmax(dim=-1) * valid  # (B, T); an instruction without tokens pools to zero
-        return (weights.unsqueeze(-1) * tokens).sum(dim=1)  # (B, E)

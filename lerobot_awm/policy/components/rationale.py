@@ -11,6 +11,7 @@ from torch import Tensor
 from lerobot_awm.policy.objects import OBJECT_VOCABULARY
 from lerobot_awm.utils.files import write_json_atomically
 
+MOVE_THRESHOLD = 0.02  # m: a predicted displacement above this is said to move (rationales and tools)
 ONTO_DISTANCE = 0.05  # m: a predicted destination this close to another object reads as "onto" it
 AXIS_WORDS = (("right", "left"), ("forward", "back"), ("up", "down"))  # +/- world x, y, z
 
@@ -42,7 +43,7 @@ def _relation(
 
 
 def decode_rationales(now: dict[str, Tensor], future: dict[str, Tensor], cameras: list[str],
-                      move_threshold: float) -> list[dict]:
+                      move_threshold: float = MOVE_THRESHOLD) -> list[dict]:
     """Readouts of the decoded current and future object embeddings -> one rationale dict per sample.
 
     now / future: ObjectReadout outputs with position (B, K, 3), class_scores (B, K, V), box_center
