@@ -20,7 +20,8 @@ import time
 from pathlib import Path
 
 from lerobot_awm.experiments.__main__ import write_report
-from lerobot_awm.experiments.runner import ExperimentRunner, machine
+from lerobot_awm.experiments.results_file import machine
+from lerobot_awm.experiments.runner import ExperimentRunner
 from lerobot_awm.experiments.spec import Dataset, Experiment, load_experiment
 
 REPO = Path(__file__).resolve().parent.parent

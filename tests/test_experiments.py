@@ -16,21 +16,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lerobot.configs.policies import PreTrainedConfig
 from lerobot.envs.configs import EnvConfig
 
 from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.experiments.__main__ import main as experiments_main
-from lerobot_awm.experiments.report import (
-    comparison,
-    instruction_pairs,
-    markdown,
-    pooled,
-    success_matrices,
-    summary,
-)
-from lerobot_awm.experiments.runner import ENV_TYPES, ExperimentRunner, cli_environment, data_path
-from lerobot_awm.experiments.spec import load_experiment
+from lerobot_awm.experiments.commands import ENV_TYPES, cli_environment, data_path
+from lerobot_awm.experiments.comparison import comparison, pooled
+from lerobot_awm.experiments.goal_choice import instruction_pairs
+from lerobot_awm.experiments.options import option_errors
+from lerobot_awm.experiments.report import markdown, success_matrices, summary
+from lerobot_awm.experiments.runner import ExperimentRunner
+from lerobot_awm.experiments.spec import Row, load_experiment
 from lerobot_awm.experiments.stats import paired_difference, summarize
 from lerobot_awm.utils import frame_cache
 
@@ -47,19 +43,6 @@ SPEC = {
     "eval_episodes": 5,
     "scenes": "validation",
 }
-
-
-PRETRAINING = {
-    "suite_spec": "metaworld:reach,push,drawer-close",
-    "episodes_per_task": 3,
-    "render_size": 32,
-    "steps": 6,
-    "flags": ["--policy.global_alignment=false"],
-}
-ENCODER_ROWS = [
-    {"name": "awm", "policy": "awm_vla"},
-    {"name": "awm_pre", "policy": "awm_vla", "flags": ["--policy.encoder_init_path={pretrained_encoder}"]},
-]
 
 
 def write_spec(tmp_path: Path, **changes) -> Path:
@@ -189,16 +172,7 @@ def runner(tmp_path: Path, execute, **changes) -> ExperimentRunner:
         ({"diagnose_episodes": -1}, "diagnose_episodes"),
         ({"device": "gpu"}, "device"),
         ({"colour": "blue"}, "<keys>"),
-        (
-            {"rows": [{**ENCODER_ROWS[1], "name": "a"}]},
-            "pretrain_encoder",
-        ),
-        ({"pretrain_encoder": PRETRAINING}, "pretrain_encoder"),  # no row uses it
-        (
-            {"rows": ENCODER_ROWS, "pretrain_encoder": {**PRETRAINING, "steps": 0}},
-            "pretrain_encoder.steps",
-        ),
-        ({"rows": ENCODER_ROWS, "pretrain_encoder": {"suite_spec": "metaworld"}}, "pretrain_encoder"),
+        ({"pretrain_encoder": {}}, "pretrain_encoder"),  # retired: the message names its last version
     ],
 )
 def test_experiment_errors_name_the_field(tmp_path, change, field):
@@ -254,32 +228,97 @@ def test_the_gpu_preset_is_a_valid_cuda_experiment_of_the_full_and_policy_only_r
     assert experiment.device == "cuda"
     assert [row.name for row in experiment.rows] == ["awm_vla", "awm_vla_policy_only"]
     assert all("--config_path=configs/gpu.json" in row.flags for row in experiment.rows)
+    assert [error for row in experiment.rows for error in option_errors(row)] == []
 
 
 @pytest.mark.parametrize(
     "path", sorted((REPO / "benchmarks" / "experiments").glob("*.json")), ids=lambda path: path.stem
 )
-def test_every_committed_experiment_names_real_suites_and_config_fields(path):
-    """A misspelt flag would otherwise surface only when its CLI call comes, after hours of earlier cells."""
-    experiment = load_experiment(path)
+def test_every_committed_experiment_names_real_suites_and_options_or_retired_ones(path, monkeypatch):
+    """A misspelt flag would otherwise surface only when its CLI call comes, after hours of earlier cells; a
+    retired one is what a file that ran at an older commit may name, and the runner refuses it by name."""
+    monkeypatch.chdir(REPO)  # where --config_path files are read from, as lerobot-train reads them
+    try:
+        experiment = load_experiment(path)
+    except ValueError as error:  # a retired experiment field
+        assert "was retired; the last version that had it is" in str(error)
+        return
     env_types = set()
     for dataset in experiment.datasets:
         suite, tasks = parse_suite_spec(dataset.suite_spec)
         assert tasks, dataset.suite_spec
         env_types.add(ENV_TYPES[suite.name])
     for row in experiment.rows:
-        policy_fields = {f.name for f in fields(PreTrainedConfig.get_choice_class(row.policy))}
+        errors = option_errors(row)
+        assert all("was retired; the last version that had it is" in error for error in errors), errors
         for flag in (*row.flags, *row.eval_flags):
             name = flag.removeprefix("--").partition("=")[0]
             group, _, field_name = name.partition(".")
-            if group == "policy":
-                assert field_name in policy_fields, f"{path.name}, row {row.name}: {flag}"
-            elif group == "env":
+            if group == "env":
                 for env_type in env_types:
                     env_fields = {f.name for f in fields(EnvConfig.get_choice_class(env_type))}
                     assert field_name in env_fields, f"{path.name}, row {row.name}: {flag} ({env_type})"
-            else:
+            elif group != "policy":
                 assert name == "config_path" and (REPO / flag.partition("=")[2]).is_file(), flag
+
+
+RETIRED = "was retired; the last version that had it is 0.1.0 (commit fdce605); check that commit out"
+
+
+def test_a_row_with_a_retired_or_unknown_option_is_refused_before_anything_runs(tmp_path):
+    rows = [
+        *SPEC["rows"],
+        {"name": "awm_keypoints", "policy": "awm_vla", "flags": ["--policy.vision_keypoints=4"]},
+        {"name": "awm_typo", "policy": "awm_vla", "flags": ["--policy.no_such_option=1"]},
+    ]
+    fake = FakeCLIs()
+    with pytest.raises(ValueError) as refused:
+        runner(tmp_path, fake, rows=rows).run()
+    assert f"row 'awm_keypoints': --policy.vision_keypoints {RETIRED} to rerun this row" in str(refused.value)
+    assert "row 'awm_typo': --policy.no_such_option is not an option of awm_vla" in str(refused.value)
+    assert fake.calls == [] and not (tmp_path / "results" / "tiny.json").exists()
+    valid = FakeCLIs()  # only the rows that would run are checked
+    runner(tmp_path, valid, rows=rows, seeds=[0]).run(["awm", "act"])
+    assert valid.calls
+
+
+@pytest.mark.parametrize(
+    ("row", "errors"),
+    [
+        # LeRobot's base PreTrainedConfig fields are options too.
+        (Row("a", "awm_vla", ("--policy.hidden_dim=32", "--policy.device=cpu", "--policy.use_amp=true")), []),
+        (
+            Row("a", "awm_vla", ("--policy.action_context=future_sequence",)),
+            [f"row 'a': --policy.action_context=future_sequence {RETIRED} to rerun this row"],
+        ),
+        (  # an inference setting's eval flags, checked against the policy it evaluates
+            Row("e", "awm_vla", (), ("--policy.n_action_steps=4", "--policy.inference_candidates=4"), "a"),
+            [f"row 'e': --policy.inference_candidates {RETIRED} to rerun this row"],
+        ),
+        (Row("a", "act", ("--policy.chunk_size=16", "--policy.optimizer_lr_backbone=1e-4")), []),
+        (  # awm_vla's retired options are no other policy's business
+            Row("a", "act", ("--policy.image_shift=4",)),
+            ["row 'a': --policy.image_shift is not an option of act"],
+        ),
+        (Row("a", "diffusion", ("--policy.normalization_mapping.VISUAL=MEAN_STD",)), []),  # the first name
+        (Row("a", "no_such_policy"), ["row 'a': 'no_such_policy' is not a LeRobot policy type"]),
+    ],
+)
+def test_policy_options_are_checked_against_the_rows_policy_config(row, errors):
+    assert option_errors(row) == errors
+
+
+def test_a_config_file_is_checked_as_its_flags_are(tmp_path):
+    config = tmp_path / "old.json"
+    policy = {"type": "awm_vla", "hidden_dim": 32, "vision_keypoints": 4, "no_such_option": 1}
+    config.write_text(json.dumps({"batch_size": 8, "policy": policy}))
+    flag = f"--config_path={config}"
+    assert option_errors(Row("a", "awm_vla", (flag,))) == [
+        f"row 'a': {flag}: policy.vision_keypoints {RETIRED} to rerun this row",
+        f"row 'a': {flag}: policy.no_such_option is not an option of awm_vla",
+    ]
+    with pytest.raises(ValueError, match="row 'a': cannot read --config_path="):
+        option_errors(Row("a", "awm_vla", (f"--config_path={tmp_path / 'missing.json'}",)))
 
 
 def test_an_inference_setting_row_evaluates_the_checkpoints_of_the_row_it_names(tmp_path):
@@ -392,7 +431,8 @@ def test_world_model_scores_sit_next_to_success_for_awm_rows_and_policy_only_get
     rows = [
         *SPEC["rows"],
         {"name": "policy_only", "policy": "awm_vla", "flags": ["--policy.global_alignment=false"]},
-        {"name": "awm_4_steps", "policy": "awm_vla", "trained_as": "awm", "eval_flags": ["--policy.x=1"]},
+        {"name": "awm_4_steps", "policy": "awm_vla", "trained_as": "awm",
+         "eval_flags": ["--policy.n_action_steps=4"]},  # fmt: skip
     ]
     fake = FakeCLIs()
     runner(tmp_path, fake, rows=rows, seeds=[0], budgets=[2, 4], diagnose_episodes=3).run()
@@ -454,38 +494,6 @@ def test_cells_keep_the_loss_weights_training_logged(tmp_path):
     table = markdown(results)
     assert "| row | seeds | `weight_align` | `weight_fm` | `grad_cos_fm_align` |" in table
     assert "| awm | 1 | 1.100 | 0.800 | 0.200 |" in table
-
-
-def test_the_encoder_is_pretrained_once_and_rows_that_name_it_start_from_it(tmp_path):
-    fake = FakeCLIs()
-    runner(tmp_path, fake, rows=ENCODER_ROWS, seeds=[0, 1], pretrain_encoder=PRETRAINING).run()
-    trainings = [c for c in fake.calls if c[0].endswith("lerobot-train")]
-    assert len(trainings) == 1 + 2 * 2  # the pretraining, then each row at each seed
-    pretraining = trainings[0]
-    assert "--policy.global_alignment=false" in pretraining and "--steps=6" in pretraining
-    assert "--save_freq=6" in pretraining
-    assert any("metaworld:reach,push,drawer-close" in c for c in fake.calls[0])  # its dataset, recorded first
-    checkpoint = tmp_path / "work" / "pretrained_encoder"
-    starts = [
-        flag
-        for command in trainings[1:]
-        for flag in command
-        if flag.startswith("--policy.encoder_init_path=")
-    ]
-    assert len(starts) == 2 and all(flag.endswith("/checkpoints/000006/pretrained_model") for flag in starts)
-    assert all(Path(flag.split("=", 1)[1]).is_dir() and str(checkpoint) in flag for flag in starts)
-    results = json.loads((tmp_path / "results" / "tiny.json").read_text())
-    assert results["pretrained_encoder"]["train_s"] == 1.5
-    cell = results["cells"]["awm_pre|metaworld:reach,push|2|32px|seed1|4"]
-    assert cell["flags"] == ENCODER_ROWS[1]["flags"]  # the placeholder: the spec says what it stands for
-    rerun = FakeCLIs()
-    runner(tmp_path, rerun, rows=ENCODER_ROWS, seeds=[0, 1], pretrain_encoder=PRETRAINING).run()
-    assert rerun.calls == []
-    # Rows that do not use it never wait for it.
-    (tmp_path / "other").mkdir()
-    other = FakeCLIs()
-    runner(tmp_path / "other", other, rows=ENCODER_ROWS, pretrain_encoder=PRETRAINING).run(["awm"])
-    assert not any("pretrained_encoder" in " ".join(c) for c in other.calls)
 
 
 def test_results_are_written_after_every_cell_and_a_rerun_runs_nothing(tmp_path):
@@ -564,8 +572,9 @@ def test_results_written_before_a_field_existed_still_resume(tmp_path):
     runner(tmp_path, FakeCLIs()).run()
     results_file = tmp_path / "results" / "tiny.json"
     results = json.loads(results_file.read_text())
-    for name in ("diagnose_episodes", "pretrain_encoder", "extra"):  # a default value, default factories
+    for name in ("diagnose_episodes", "extra"):  # a default value, a default factory
         del results["experiment"][name]
+    results["experiment"]["pretrain_encoder"] = {}  # as written while the runner pretrained encoders
     assert "cameras" not in results["experiment"]["datasets"][0]  # as written before datasets named cameras
     results_file.write_text(json.dumps(results))
     rerun = FakeCLIs()

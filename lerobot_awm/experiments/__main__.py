@@ -7,7 +7,10 @@ import argparse
 import json
 from pathlib import Path
 
-from lerobot_awm.experiments.report import chart, comparison, markdown, pooled, readme_section
+from lerobot_awm.experiments.chart import chart
+from lerobot_awm.experiments.comparison import comparison, pooled
+from lerobot_awm.experiments.readme import readme_section
+from lerobot_awm.experiments.report import markdown
 from lerobot_awm.experiments.runner import ExperimentRunner
 from lerobot_awm.experiments.spec import load_experiment
 from lerobot_awm.utils.files import write_text_atomically

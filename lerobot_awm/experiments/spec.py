@@ -13,6 +13,8 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from functools import reduce
 from pathlib import Path
 
+from lerobot_awm.policy.config_schema import RETIRED_OPTIONS
+
 SCENE_SPLITS = {"test": "eval", "validation": "validation"}  # experiment word -> suites' seed_split
 DEVICES = ("cpu", "cuda")
 FIRST_SCENE_SEED = (
@@ -77,21 +79,6 @@ class Dataset:
         return f"{self.suite_spec}, {self.episodes_per_task} episodes per task, {size}"
 
 
-ENCODER_PLACEHOLDER = "{pretrained_encoder}"  # in a row's flags: the pretrained encoder's checkpoint
-
-
-@dataclass(frozen=True)
-class EncoderPretraining:
-    """One awm_vla run on its own dataset (e.g. every task of a suite) before any row trains: the paper's
-    pretrained embedding. Rows start from its checkpoint with
-    `--policy.encoder_init_path={pretrained_encoder}`; one run, shared by every row and seed."""
-
-    dataset: Dataset
-    steps: int
-    flags: tuple[str, ...]  # e.g. policy-only: --policy.global_alignment=false
-    seed: int = 0
-
-
 @dataclass(frozen=True)
 class Experiment:
     name: str
@@ -108,8 +95,6 @@ class Experiment:
     # Held-out expert episodes per task on which `lerobot_awm.tools.diagnose` scores the world model of every
     # awm_vla checkpoint with alignment, next to its success (0: not scored).
     diagnose_episodes: int = 0
-    # {"suite_spec", "episodes_per_task", "render_size", "steps", "flags", "seed"}: see EncoderPretraining.
-    pretrain_encoder: dict = field(default_factory=dict)
     notes: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -127,14 +112,6 @@ class Experiment:
         out["datasets"] = [dataset.to_json() for dataset in self.datasets]
         return out
 
-    @property
-    def encoder_pretraining(self) -> EncoderPretraining | None:
-        spec = self.pretrain_encoder
-        if not spec:
-            return None
-        dataset = Dataset(spec["suite_spec"], spec["episodes_per_task"], spec.get("render_size", 96))
-        return EncoderPretraining(dataset, spec["steps"], tuple(spec["flags"]), spec.get("seed", 0))
-
     def row(self, name: str) -> Row:
         return next(row for row in self.rows if row.name == name)
 
@@ -145,6 +122,9 @@ def _require(condition: bool, where: str, expected: str, got) -> None:
 
 
 NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+# Experiment field removed -> the last plugin version that had it. Committed experiment files that still name
+# one describe what ran at that version; the encoder pretraining went with the option its runs fed.
+RETIRED_FIELDS = {"pretrain_encoder": RETIRED_OPTIONS["encoder_init_path"]}
 
 
 def load_experiment(path: str | Path) -> Experiment:
@@ -155,6 +135,12 @@ def load_experiment(path: str | Path) -> Experiment:
     except (OSError, json.JSONDecodeError) as error:
         raise ValueError(f"experiment: cannot read {path}: {error}") from error
     _require(isinstance(raw, dict), "<file>", "a JSON object", type(raw).__name__)
+    if retired := next((key for key in raw if key in RETIRED_FIELDS), None):
+        version = RETIRED_FIELDS[retired]
+        raise ValueError(
+            f"experiment: `{retired}` was retired; the last version that had it is {version}; "
+            f"check that commit out to run {path}."
+        )
     known = {f.name for f in fields(Experiment)}
     required = {f.name for f in fields(Experiment) if f.default is MISSING and f.default_factory is MISSING}
     unknown = sorted(set(raw) - known)
@@ -285,41 +271,4 @@ def load_experiment(path: str | Path) -> Experiment:
     _require(experiment.device in DEVICES, "device", f"one of {DEVICES}", experiment.device)
     value = experiment.diagnose_episodes
     _require(isinstance(value, int) and value >= 0, "diagnose_episodes", "a non-negative integer", value)
-    _check_pretraining(experiment)
     return experiment
-
-
-def _check_pretraining(experiment: Experiment) -> None:
-    spec = experiment.pretrain_encoder
-    users = [row.name for row in experiment.rows if any(ENCODER_PLACEHOLDER in f for f in row.flags)]
-    _require(
-        bool(spec) or not users,
-        "pretrain_encoder",
-        f"an encoder pretraining, since rows {users} use {ENCODER_PLACEHOLDER} in their flags",
-        spec,
-    )
-    if not spec:
-        return
-    keys = {"suite_spec", "episodes_per_task", "render_size", "steps", "flags", "seed"}
-    _require(
-        isinstance(spec, dict) and {"suite_spec", "episodes_per_task", "steps", "flags"} <= set(spec) <= keys,
-        "pretrain_encoder",
-        'an object with "suite_spec", "episodes_per_task", "steps", "flags" '
-        'and optional "render_size", "seed"',
-        spec,
-    )
-    for key in ("episodes_per_task", "steps"):
-        value = spec[key]
-        _require(
-            isinstance(value, int) and value >= 1, f"pretrain_encoder.{key}", "a positive integer", value
-        )
-    flags = spec["flags"]
-    _require(
-        isinstance(flags, list) and all(isinstance(f, str) and f.startswith("--") for f in flags),
-        "pretrain_encoder.flags",
-        'a list of "--name=value" strings',
-        flags,
-    )
-    _require(
-        bool(users), "pretrain_encoder", f"rows that use it ({ENCODER_PLACEHOLDER} in their flags)", users
-    )

@@ -62,3 +62,14 @@ def paired_difference(first, second, resamples: int = RESAMPLES, seed: int = 0) 
             f"({first.shape} vs {second.shape})"
         )
     return summarize(first - second, resamples, seed)
+
+
+def percent(value: float) -> str:
+    """A rate as the tables write it."""
+    return f"{100 * value:.1f}"
+
+
+def interval(summary: dict) -> str:
+    """The 95% interval of a `summarize` or `paired_difference` result, as the tables write it."""
+    low, high = summary["ci95"]
+    return f"[{percent(low)}, {percent(high)}]"

@@ -1,0 +1,74 @@
+"""Two rows of a results file side by side, on the same seeds and scenes, optionally pooled with the same
+protocol's results on other training seeds: the pairs the table's "Δ vs the first row" does not show."""
+
+from __future__ import annotations
+
+from lerobot_awm.experiments.report import success_matrices
+from lerobot_awm.experiments.stats import METHOD, interval, paired_difference
+
+POOLED_PROTOCOL = ("datasets", "budgets", "batch_size", "eval_episodes", "scenes", "instruction_split")
+
+
+def pooled(results: list[dict]) -> dict:
+    """One results dict from experiments that ran the same protocol on disjoint training seeds (e.g. more
+    seeds of two rows, added later as their own experiment), so that `comparison` bootstraps over all of
+    them. A row is pooled only where every file defines it alike (policy, flags, eval flags, trained_as)."""
+    first = results[0]
+    seeds = list(first["experiment"]["seeds"])
+    cells = dict(first["cells"])
+    rows = {row["name"]: row for row in first["experiment"]["rows"]}
+    for other in results[1:]:
+        experiment = other["experiment"]
+        for field in POOLED_PROTOCOL:
+            if experiment.get(field) != first["experiment"].get(field):
+                raise ValueError(
+                    f"pool: {experiment['name']!r} has {field}={experiment.get(field)!r}, expected "
+                    f"{first['experiment'].get(field)!r} as in {first['experiment']['name']!r}"
+                )
+        if other["scene_seeds"] != first["scene_seeds"]:
+            raise ValueError(
+                f"pool: {experiment['name']!r} was evaluated on scene_seeds={other['scene_seeds']!r}, "
+                f"expected {first['scene_seeds']!r}"
+            )
+        shared = sorted(set(seeds) & set(experiment["seeds"]))
+        if shared:
+            raise ValueError(f"pool: training seeds {shared} appear in more than one results file")
+        seeds += experiment["seeds"]
+        own = {row["name"]: row for row in experiment["rows"]}
+        rows = {name: row for name, row in rows.items() if own.get(name) == row}
+        cells |= other["cells"]
+    names = " + ".join(other["experiment"]["name"] for other in results)
+    return {
+        **first,
+        "experiment": {**first["experiment"], "name": names, "seeds": seeds, "rows": list(rows.values())},
+        "cells": {key: cell for key, cell in cells.items() if cell["row"] in rows},
+    }
+
+
+def comparison(results: dict, first: str, second: str) -> str:
+    """Row `first` against row `second` wherever both are complete: successes per task (summed over seeds)
+    and the paired difference with its interval, for pairs the table's "Δ vs the first row" does not show."""
+    matrices = success_matrices(results)
+    groups = sorted((d, b) for (row, d, b) in matrices if row == first and (second, d, b) in matrices)
+    if not groups:
+        rows = sorted({row for row, _, _ in matrices})
+        raise ValueError(
+            f"compare: rows {first!r} and {second!r} share no complete (dataset, budget); "
+            f"complete rows: {rows}"
+        )
+    lines = []
+    for dataset, budget in groups:
+        ours, theirs = matrices[(first, dataset, budget)], matrices[(second, dataset, budget)]
+        tasks = [task for task in ours if task != "all"]
+        difference = paired_difference(ours["all"], theirs["all"])
+        per_seed = ", ".join(f"{100 * v:+.1f}" for v in difference["per_seed"])
+        scenes = ours[tasks[0]].shape[1]
+        lines += [
+            f"{dataset}, {budget} steps ({difference['seeds']} seeds x {scenes} scenes per task)",
+            f"  successes per task ({' / '.join(tasks)}): {first} "
+            f"{' / '.join(str(int(ours[t].sum())) for t in tasks)}, {second} "
+            f"{' / '.join(str(int(theirs[t].sum())) for t in tasks)}",
+            f"  {first} - {second}: {100 * difference['mean']:+.1f} points {interval(difference)} "
+            f"(per seed {per_seed}; {METHOD})",
+        ]
+    return "\n".join(lines)
