@@ -15,7 +15,7 @@ from lerobot_awm.policy.loss_weighting import LOSS_WEIGHTINGS
 from lerobot_awm.policy.objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key, is_object_key
 from lerobot_awm.utils.config_errors import logs_config_errors
 
-VISION_BACKBONES = ("cnn", "pretrained")
+VISION_BACKBONES = ("cnn", "efficientnet_lite0", "pretrained")
 OBJECT_TARGET_SOURCES = ("state", "pixels")
 ACTION_CONTEXTS = ("observation", "future_tokens")
 MGDA_NORMALIZATIONS = ("none", "l2", "loss", "loss+")
@@ -49,7 +49,8 @@ class AWMVLAConfig(PreTrainedConfig):
 
     # Vision and language
     image_resize_shape: tuple[int, int] | None = None  # (H, W) the model resizes images to; None keeps them
-    vision_backbone: str = "cnn"  # "cnn" (trained from scratch) or "pretrained" (a transformers vision model)
+    vision_backbone: str = "cnn"  # "cnn" (from scratch), "efficientnet_lite0" (ImageNet, frozen; bundled) or
+    # "pretrained" (a transformers vision model)
     pretrained_vision_model: str | None = None  # Hub id or local path used when vision_backbone="pretrained"
     cnn_channels: tuple[int, ...] = (32, 64, 128)  # CNN stage widths; stage 1 is a stride-4 patchify conv
     language_model_path: str | None = None  # Frozen sentence encoder; None = the bundled all-MiniLM-L6-v2
@@ -280,10 +281,10 @@ class AWMVLAConfig(PreTrainedConfig):
                 f"found {sorted(self.object_features)}."
             )
         if self.object_alignment and self.object_target_source == "pixels":
-            if self.vision_backbone != "cnn":
+            if self.vision_backbone == "pretrained":
                 raise ValueError(
-                    'awm_vla: object_target_source="pixels" pools CNN token grids; '
-                    'it needs vision_backbone="cnn".'
+                    'awm_vla: object_target_source="pixels" pools token grids; it needs vision_backbone='
+                    '"cnn" or "efficientnet_lite0".'
                 )
             if not self.box_camera_keys():
                 raise ValueError(

@@ -36,6 +36,8 @@ class AWMVLAPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         self.model = AWMVLAModel(config)
+        if config.vision_backbone == "efficientnet_lite0":  # frozen weights: a wrap unit of their own
+            self._no_split_modules = [*type(self)._no_split_modules, "FrozenEfficientNetTrunk"]
         self._last_future_activations: Tensor | None = None
         self._last_rationale: list[dict] | None = None
         self._rationale_log = RationaleLog(config.rationale_dir) if config.rationale_dir else None

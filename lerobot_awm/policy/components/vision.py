@@ -8,6 +8,8 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
+from lerobot_awm.policy.components.efficientnet import EfficientNetTokenizer
+
 
 class TokenLayout(NamedTuple):
     """How `MultiCameraEncoder` lays out its output: cameras in order, each a row-major token grid."""
@@ -97,6 +99,8 @@ class MultiCameraEncoder(nn.Module):
         self.image_shape = tuple(image_shape)  # (H, W) the tokenizer sees
         if backbone == "cnn":
             self.tokenizer: nn.Module = ConvTokenizer(tuple(cnn_channels), out_dim)
+        elif backbone == "efficientnet_lite0":
+            self.tokenizer = EfficientNetTokenizer(out_dim)
         else:
             self.tokenizer = PretrainedTokenizer(pretrained_name, out_dim)
         with torch.no_grad():
@@ -104,8 +108,9 @@ class MultiCameraEncoder(nn.Module):
         self.camera_embed = nn.Parameter(torch.zeros(len(self.camera_keys), 1, out_dim))
         self.position_embed = nn.Parameter(torch.randn(1, num_tokens, out_dim) * 0.02)
         self.tokens_per_camera = num_tokens
-        # Token grid (h, w) of one camera, for pooling tokens inside object boxes (CNN backbone only).
-        self.grid_shape = self.tokenizer.grid_shape(self.image_shape) if backbone == "cnn" else None
+        # Token grid (h, w) of one camera, for pooling tokens inside object boxes (convolutional backbones).
+        grid_shape = getattr(self.tokenizer, "grid_shape", None)
+        self.grid_shape = grid_shape(self.image_shape) if grid_shape is not None else None
 
     @property
     def token_layout(self) -> TokenLayout:
