@@ -3,12 +3,12 @@
 setup:
 	bash scripts/setup.sh
 
-# ruff over the whole tree (what CI runs before the tests).
+# ruff over the whole tree.
 lint: setup
 	.venv/bin/ruff check .
 
-# Fast CPU test suite (what CI runs).
-test: setup
+# ruff, then the fast CPU test suite: exactly what CI runs (.ci/run).
+test: lint
 	HF_HUB_OFFLINE=1 MUJOCO_GL=egl .venv/bin/python -m pytest -q -m "not slow" --durations=15
 
 # Everything, the long CLI runs included.

@@ -93,9 +93,12 @@ def masked_cosine_alignment(predicted: Tensor, target: Tensor, valid: Tensor) ->
 
 @torch.no_grad()
 def ema_update(target: nn.Module, online: nn.Module, decay: float) -> None:
-    """target <- decay * target + (1 - decay) * online, parameter by parameter (buffers are copied)."""
-    target_params = list(target.parameters())
-    online_params = [p.detach() for p in online.parameters()]
-    torch._foreach_lerp_(target_params, online_params, 1.0 - decay)
+    """target <- decay * target + (1 - decay) * online, parameter by parameter (buffers are copied). Frozen
+    parameters (a pretrained trunk) are equal in both and skipped: no work in the training step for them."""
+    both = zip(target.parameters(), online.parameters(), strict=True)
+    pairs = [(t, o.detach()) for t, o in both if o.requires_grad]
+    if pairs:
+        target_params, online_params = map(list, zip(*pairs, strict=True))
+        torch._foreach_lerp_(target_params, online_params, 1.0 - decay)
     for target_buffer, online_buffer in zip(target.buffers(), online.buffers(), strict=True):
         target_buffer.copy_(online_buffer)
