@@ -10,6 +10,7 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
+from lerobot_awm.policy.components.efficientnet import TRUNK_CHANNELS
 from lerobot_awm.policy.config_schema import SCHEMA_VERSION, check_schema
 from lerobot_awm.policy.loss_weighting import LOSS_WEIGHTINGS
 from lerobot_awm.policy.objects import OBJECTS_CLASS_ID, OBJECTS_POSE, OBJECTS_PRESENT, box_key, is_object_key
@@ -29,7 +30,7 @@ SCHEDULER_DECAY_LR = 3e-6  # learning rate at the end of the cosine decay
 @dataclass
 class AWMVLAConfig(PreTrainedConfig):
     """AWM-VLA: a flow-matching DiT action head whose future tokens are aligned, at a middle layer, with an
-    EMA target encoder's embedding of the observation `future_offset` frames ahead (global alignment) and,
+    target encoder g's embedding of the observation `future_offset` frames ahead (global alignment) and,
     through a small decoder, with per-object embeddings of that future (object alignment).
 
     Defaults follow the paper and FLARE (M=32 future tokens, chunk 16, 8 executed steps, alignment after
@@ -71,15 +72,17 @@ class AWMVLAConfig(PreTrainedConfig):
     num_inference_steps: int = 4  # Euler steps from noise to actions at inference
 
     # World model
-    global_alignment: bool = True  # Align the future tokens with the EMA target's camera tokens H frames on
+    global_alignment: bool = True  # Align the future tokens with the target g's camera tokens H frames on (g:
+    # the frozen trunk with vision_backbone="efficientnet_lite0", else an EMA copy of the encoder)
     future_offset: int = 16  # H: how many frames ahead the alignment targets are taken
     object_alignment: bool | None = None  # Object alignment; None = on iff the dataset has object annotations
-    object_target_source: str = "state"  # Object targets: "state" (pose + class) or "pixels" (EMA box tokens)
+    object_target_source: str = "state"  # Object targets: "state" (pose + class) or "pixels" (g's box tokens)
     loss_weighting: str = "mgda_ub"  # "fixed" (the weights below), "mgda" (exact) or "mgda_ub" (shared repr.)
     mgda_normalization: str = "l2"  # MGDA gradient normalisation: "none" (exact guarantee), "l2", "loss(+)"
     global_alignment_weight: float = 0.2  # Weight of the global alignment loss when loss_weighting="fixed"
     object_alignment_weight: float = 0.2  # Weight of the object alignment loss when loss_weighting="fixed"
-    ema_decay: float = 0.995  # Target-encoder EMA rate (target <- decay * target + ...); 1.0 = frozen target
+    ema_decay: float = 0.995  # EMA target's rate (target <- decay * target + ...); 1.0 = frozen. Unused with
+    # a frozen trunk, which is its own target
     rationale_dir: str | None = None  # Write each episode's rationales here as JSON (e.g. in an eval run)
 
     # Optimizer and scheduler presets
@@ -218,9 +221,24 @@ class AWMVLAConfig(PreTrainedConfig):
         return self.global_alignment or self.object_alignment is not False
 
     @property
-    def uses_target_encoder(self) -> bool:
-        """The EMA target encoder runs in training for global alignment and for object targets from pixels."""
+    def uses_alignment_target(self) -> bool:
+        """A target encoder g runs in training: for global alignment and for object targets from pixels."""
         return self.global_alignment or bool(self.object_alignment and self.object_target_source == "pixels")
+
+    @property
+    def target_is_frozen_trunk(self) -> bool:
+        """g is the frozen pretrained trunk itself (the paper's pretrained target); otherwise an EMA copy of
+        the vision-language encoder."""
+        return self.vision_backbone == "efficientnet_lite0"
+
+    @property
+    def uses_ema_target(self) -> bool:
+        return self.uses_alignment_target and not self.target_is_frozen_trunk
+
+    @property
+    def alignment_target_dim(self) -> int:
+        """Width of g's tokens: the trunk's channels, or the model width for the EMA target."""
+        return TRUNK_CHANNELS if self.target_is_frozen_trunk else self.hidden_dim
 
     @property
     def num_objects(self) -> int:

@@ -50,11 +50,11 @@ class WorldModelProbe:
     future_activations: Tensor  # (B, M, D)
     future_valid: Tensor  # (B,) bool: the future frame exists (not episode padding)
     scene_tokens: Tensor  # (B, Q, D) the online encoder's tokens of the current frame (what the DiT reads)
-    target_scene_tokens: Tensor | None = None  # (B, Q, D) the EMA target's tokens of the current frame
-    global_predicted: Tensor | None = None  # (B, M, D) projected activations
-    global_target: Tensor | None = None  # (B, M, D) centred target of the future frame
-    global_target_current: Tensor | None = None  # (B, M, D) centred target of the current frame
-    global_target_raw: Tensor | None = None  # (B, M, D) the future target before centring
+    target_scene_tokens: Tensor | None = None  # (B, Q, D_g) the target g's tokens of the current frame
+    global_predicted: Tensor | None = None  # (B, M, D_g) projected activations
+    global_target: Tensor | None = None  # (B, M, D_g) centred target of the future frame
+    global_target_current: Tensor | None = None  # (B, M, D_g) centred target of the current frame
+    global_target_raw: Tensor | None = None  # (B, M, D_g) the future target before centring
     object_predicted: Tensor | None = None  # (B, 2, K, D) Psi's embeddings of the current and future objects
     object_target: Tensor | None = None  # (B, 2, K, D)
     object_valid: Tensor | None = None  # (B, 2, K) bool: the slots L_obj scores
@@ -108,9 +108,10 @@ class AWMVLAModel(nn.Module):
         )
         self.flow_matching = FlowMatchingObjective(config)
         self.global_alignment = GlobalAlignmentObjective(config) if config.global_alignment else None
-        # EMA target g: starts as a copy of the online encoder, never receives gradients.
+        # EMA target g (a CNN's): starts as a copy of the online encoder, never receives gradients. A frozen
+        # pretrained trunk is its own target and needs no copy.
         self.target_encoder = (
-            copy.deepcopy(self.vl_encoder).requires_grad_(False) if config.uses_target_encoder else None
+            copy.deepcopy(self.vl_encoder).requires_grad_(False) if config.uses_ema_target else None
         )
         self.object_alignment = (
             ObjectAlignmentObjective(config, cameras.token_layout)
@@ -132,6 +133,14 @@ class AWMVLAModel(nn.Module):
         """After an optimizer step: one EMA step of the target encoder."""
         if self.target_encoder is not None:
             ema_update(self.target_encoder, self.vl_encoder, self.config.ema_decay)
+
+    @torch.no_grad()
+    def encode_target(self, frames: Frames, language: tuple[Tensor, Tensor]) -> TargetView:
+        """The target g's view of some frames: the frozen trunk's features, or the EMA encoder's tokens."""
+        if self.config.target_is_frozen_trunk:
+            features = self.vl_encoder.cameras.frozen_features(frames.images)  # (B, Nv, 80)
+            return TargetView(features, features)
+        return TargetView(*self.target_encoder(frames.images, *language, return_camera_tokens=True))
 
     def _language(self, observation: Observation) -> tuple[Tensor, Tensor]:
         return self.instructions(observation.instructions, self.action_head.action_position.device)
@@ -181,12 +190,10 @@ class AWMVLAModel(nn.Module):
         noised = self.flow_matching.noise(targets, shape, observation.state.device)
         dit = self.action_head(observation.state, noised.noisy, noised.time, context)
 
-        def encode_target(frames: Frames) -> TargetView:
-            with torch.no_grad():
-                return TargetView(*self.target_encoder(frames.images, *language, return_camera_tokens=True))
-
-        future_view = encode_target(observation.future) if self.target_encoder is not None else None
-        step = TrainingPass(batch, observation, noised, dit, encode_target, future_view)
+        future_view = self.encode_target(observation.future, language) if cfg.uses_alignment_target else None
+        step = TrainingPass(
+            batch, observation, noised, dit, lambda frames: self.encode_target(frames, language), future_view
+        )
         objectives = [self.global_alignment, self.object_alignment]
         if not action_free:
             objectives.insert(0, self.flow_matching)
@@ -220,11 +227,8 @@ class AWMVLAModel(nn.Module):
         activations = sample.future_activations
         probe = WorldModelProbe(activations, observation.future.valid, sample.scene_tokens)
         language = self._language(observation)
-        if self.target_encoder is not None:
-            views = [
-                TargetView(*self.target_encoder(f.images, *language, return_camera_tokens=True))
-                for f in (observation.current, observation.future)
-            ]
+        if cfg.uses_alignment_target:
+            views = [self.encode_target(f, language) for f in (observation.current, observation.future)]
             probe.target_scene_tokens = views[0].embedding
         if self.global_alignment is not None:
             valid = observation.future.valid

@@ -47,10 +47,11 @@ TIME_SAMPLING_OFFSET = 0.001
 
 
 class TargetView(NamedTuple):
-    """The EMA target encoder's view of one frame (computed without gradient)."""
+    """The target g's view of one frame (computed without gradient). For the frozen trunk both fields are its
+    features: it has no vision-language tokens."""
 
-    embedding: Tensor  # (B, Q, D) vision-language tokens
-    camera_tokens: Tensor  # (B, Nv, D)
+    embedding: Tensor  # (B, Q, D_g) vision-language tokens
+    camera_tokens: Tensor  # (B, Nv, D_g)
 
 
 class NoisedActions(NamedTuple):
@@ -68,8 +69,8 @@ class TrainingPass:
     observation: Observation
     noised: NoisedActions
     dit: DiTOutput
-    encode_target: Callable[[Frames], TargetView]  # the EMA target encoder on any frames
-    future_view: TargetView | None  # its view of the future frame, when a target encoder exists
+    encode_target: Callable[[Frames], TargetView]  # the target g on any frames
+    future_view: TargetView | None  # its view of the future frame, when an objective needs g
 
 
 @dataclass
@@ -116,7 +117,7 @@ class FlowMatchingObjective(nn.Module):
 
 
 class GlobalAlignmentObjective(nn.Module):
-    """L_align (FLARE): projected future-token activations vs the centred EMA target's camera tokens of the
+    """L_align (FLARE): projected future-token activations vs the centred target g's camera tokens of the
     future frame: the scene alone, before the instruction (the same now and H steps ahead) is fused in."""
 
     name = "align"
@@ -124,14 +125,14 @@ class GlobalAlignmentObjective(nn.Module):
     def __init__(self, config: AWMVLAConfig):
         super().__init__()
         self.num_future_tokens = config.num_future_tokens
-        self.projector = FutureProjector(config.hidden_dim, config.hidden_dim)
-        self.centering = TargetCentering((config.num_future_tokens, config.hidden_dim))
+        self.projector = FutureProjector(config.hidden_dim, config.alignment_target_dim)
+        self.centering = TargetCentering((config.num_future_tokens, config.alignment_target_dim))
 
-    def predict(self, future_activations: Tensor) -> Tensor:  # (B, M, D) -> (B, M, D)
+    def predict(self, future_activations: Tensor) -> Tensor:  # (B, M, D) -> (B, M, D_g)
         return self.projector(future_activations)
 
     def targets(self, view: TargetView, valid: Tensor) -> tuple[Tensor, Tensor]:
-        """The raw target, pooled to one per future token (B, M, D), and the same centred (running mean
+        """The raw target, pooled to one per future token (B, M, D_g), and the same centred (running mean
         updated in training mode only)."""
         raw = pool_targets(view.camera_tokens, self.num_future_tokens)  # (B, M, D)
         return raw, self.centering(raw, valid)
@@ -148,7 +149,7 @@ class GlobalAlignmentObjective(nn.Module):
 
 
 class ObjectTargets(NamedTuple):
-    embeddings: Tensor  # (B, 2, K, D) object embeddings of the current and the future frame
+    embeddings: Tensor  # (B, 2, K, D_o) object embeddings of the current and the future frame
     valid: Tensor  # (B, 2, K) bool: present, unpadded and (pixels source) seen by a camera
 
 
@@ -162,19 +163,21 @@ class ObjectAlignmentObjective(nn.Module):
         super().__init__()
         self.source = config.object_target_source
         self.box_cameras = config.box_camera_keys()
-        self.tokens = tokens  # how the target encoder lays out camera tokens, for pooling inside boxes
-        self.embedding = FixedObjectEmbedding(config.hidden_dim)
+        self.tokens = tokens  # how g lays out camera tokens, for pooling inside boxes
+        # Object embeddings live in g's token space when pooled from its tokens, else in the model's width.
+        object_dim = config.alignment_target_dim if self.source == "pixels" else config.hidden_dim
+        self.embedding = FixedObjectEmbedding(object_dim)
         if self.source == "pixels":
-            self.centering = TargetCentering((config.num_objects, config.hidden_dim))
+            self.centering = TargetCentering((config.num_objects, object_dim))
         self.decoder = ObjectDecoder(
             num_future_tokens=config.num_future_tokens,
             num_objects=config.num_objects,
             dim=config.hidden_dim,
-            out_dim=config.hidden_dim,
+            out_dim=object_dim,
         )
-        self.readout = ObjectReadout(config.hidden_dim, config.num_objects, len(self.box_cameras))
+        self.readout = ObjectReadout(object_dim, config.num_objects, len(self.box_cameras))
 
-    def predict(self, future_activations: Tensor) -> Tensor:  # (B, M, D) -> (B, 2, K, D)
+    def predict(self, future_activations: Tensor) -> Tensor:  # (B, M, D) -> (B, 2, K, D_o)
         return torch.stack(self.decoder(future_activations), dim=1)
 
     @torch.no_grad()
@@ -198,7 +201,7 @@ class ObjectAlignmentObjective(nn.Module):
     def targets(
         self, objects: ObjectAnnotations, future_valid: Tensor, views: tuple[TargetView, TargetView] | None
     ) -> ObjectTargets:
-        """Object embeddings of both frames; `views`: the target encoder's (current, future), pixels only."""
+        """Object embeddings of both frames; `views`: g's views of (current, future), pixels only."""
         valid = objects.present.clone()
         valid[:, 1] &= future_valid[:, None]
         if self.source == "state":

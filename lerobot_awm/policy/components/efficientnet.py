@@ -8,7 +8,10 @@ Why frozen and cut after block 7 (80 channels at stride 16: the CNN's 6 x 6 toke
 probe of one frame's features places the gripper, button and goal of button-press to 1.5 / 0.9 / 0.6 cm
 there, against 3.7 / 1.3 / 1.0 cm for the camera tokens the from-scratch CNN learns from 30 demonstrations,
 and costs about 6 ms per 96 px image in batches of 64 on 2 threads. Only the 1x1 projection to the model width
-trains.
+trains, and the trunk's features of each training image are computed once (feature_cache.py).
+
+The frozen trunk is also the alignment target g of the paper (Alg. 1, line 1: a pretrained encoder of the
+future observation): its features of the future frame, before the trainable projection.
 """
 
 from __future__ import annotations
@@ -19,7 +22,10 @@ import io
 import torch
 from torch import Tensor, nn
 
+from lerobot_awm.policy.components.feature_cache import FeatureCache
+
 CUT_AFTER_BLOCK = 7  # the trunk is the stem and blocks 0..7
+TRUNK_CHANNELS = 80  # channels of block 7's output
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -46,6 +52,7 @@ class FrozenEfficientNetTrunk(nn.Module):
         self.stem = nn.Sequential(full._conv_stem, full._bn0, full._swish)
         self.blocks = nn.ModuleList(full._blocks[: CUT_AFTER_BLOCK + 1])
         self.out_channels = self.blocks[-1]._project_conv.out_channels
+        assert self.out_channels == TRUNK_CHANNELS
         self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         self.requires_grad_(False)
@@ -64,15 +71,23 @@ class FrozenEfficientNetTrunk(nn.Module):
 
 
 class EfficientNetTokenizer(nn.Module):
-    """The frozen trunk's feature grid projected to the model width: (N, 3, H, W) -> (N, h*w, D)."""
+    """The frozen trunk's feature grid projected to the model width: (N, 3, H, W) -> (N, h*w, D).
+
+    In training mode the trunk's features come from a `FeatureCache` (outside the state dict); in eval mode
+    they are computed live."""
 
     def __init__(self, out_dim: int):
         super().__init__()
         self.trunk = FrozenEfficientNetTrunk()
         self.proj = nn.Conv2d(self.trunk.out_channels, out_dim, kernel_size=1)
+        self.feature_cache = FeatureCache()
+
+    def trunk_features(self, images: Tensor) -> Tensor:
+        """images: (N, 3, H, W) in [0, 1] -> the trunk's features (N, 80, h, w), without gradient."""
+        return self.feature_cache(images, self.trunk) if self.training else self.trunk(images)
 
     def forward(self, images: Tensor) -> Tensor:
-        return self.proj(self.trunk(images)).flatten(2).transpose(1, 2)  # (N, h*w, D), row-major
+        return self.proj(self.trunk_features(images)).flatten(2).transpose(1, 2)  # (N, h*w, D), row-major
 
     def grid_shape(self, image_shape: tuple[int, int]) -> tuple[int, int]:
         return tuple(self.trunk(torch.zeros(1, 3, *image_shape)).shape[-2:])

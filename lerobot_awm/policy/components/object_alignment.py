@@ -4,8 +4,9 @@ Per-object annotations (lerobot_awm/policy/objects.py) are alignment targets onl
 are produced without gradient, so the alignment cannot collapse them:
   - `state` source: fixed random Fourier features of the object's pose plus a fixed identity vector of its
     class (FixedObjectEmbedding), built so that their cosine measures how close two poses are.
-  - `pixels` source: the EMA target's camera tokens averaged inside the object's box in each camera,
-    centred with a running mean per slot (alignment.TargetCentering), plus the same identity vector.
+  - `pixels` source: the target g's camera tokens (the frozen trunk's features, or the EMA encoder's)
+    averaged inside the object's box in each camera, centred with a running mean per slot
+    (alignment.TargetCentering), plus the same identity vector.
 Psi decodes the future-token activations into 2K per-object embeddings: K for the current frame and K for
 the frame H steps ahead, so that a rationale can say how each object moves between the two; the readout reads
 them as positions, classes, boxes and presence.

@@ -103,8 +103,9 @@ class MultiCameraEncoder(nn.Module):
             self.tokenizer = EfficientNetTokenizer(out_dim)
         else:
             self.tokenizer = PretrainedTokenizer(pretrained_name, out_dim)
-        with torch.no_grad():
-            num_tokens = self.tokenizer(torch.zeros(1, 3, *self.image_shape)).shape[1]
+        with torch.no_grad():  # in eval mode, so that this probe image enters no feature cache
+            num_tokens = self.tokenizer.eval()(torch.zeros(1, 3, *self.image_shape)).shape[1]
+        self.tokenizer.train()
         self.camera_embed = nn.Parameter(torch.zeros(len(self.camera_keys), 1, out_dim))
         self.position_embed = nn.Parameter(torch.randn(1, num_tokens, out_dim) * 0.02)
         self.tokens_per_camera = num_tokens
@@ -116,14 +117,31 @@ class MultiCameraEncoder(nn.Module):
     def token_layout(self) -> TokenLayout:
         return TokenLayout(self.camera_keys, self.tokens_per_camera, self.grid_shape)
 
+    @property
+    def has_frozen_trunk(self) -> bool:
+        """Whether the tokenizer is a frozen pretrained trunk under a trainable projection."""
+        return isinstance(self.tokenizer, EfficientNetTokenizer)
+
+    def _flat_images(self, images: dict[str, Tensor]) -> Tensor:
+        """Every camera's image at the tokenizer's size, cameras innermost: (B*C, 3, H, W)."""
+        flat = torch.stack([images[key] for key in self.camera_keys], dim=1).flatten(0, 1)
+        if tuple(flat.shape[-2:]) != self.image_shape:
+            flat = F.interpolate(flat, size=self.image_shape, mode="bilinear", align_corners=False)
+        return flat
+
     def forward(self, images: dict[str, Tensor]) -> Tensor:
         """images: camera key -> (B, 3, H, W) in [0, 1]. Returns every camera's token grid (B, C*T, D), in
         `token_layout` order."""
-        stacked = torch.stack([images[key] for key in self.camera_keys], dim=1)  # (B, C, 3, H, W)
-        batch, n_cams = stacked.shape[:2]
-        flat = stacked.flatten(0, 1)  # (B*C, 3, H, W)
-        if tuple(flat.shape[-2:]) != self.image_shape:
-            flat = F.interpolate(flat, size=self.image_shape, mode="bilinear", align_corners=False)
-        grid = self.tokenizer(flat)  # (B*C, T, D)
-        grid = (grid + self.position_embed).view(batch, n_cams, self.tokens_per_camera, -1)
+        batch = next(iter(images.values())).shape[0]
+        grid = self.tokenizer(self._flat_images(images))  # (B*C, T, D)
+        grid = (grid + self.position_embed).view(batch, len(self.camera_keys), self.tokens_per_camera, -1)
         return (grid + self.camera_embed.unsqueeze(0)).flatten(1, 2)  # (B, C*T, D)
+
+    @torch.no_grad()
+    def frozen_features(self, images: dict[str, Tensor]) -> Tensor:
+        """The frozen trunk's features as tokens in `token_layout` order, (B, C*T, 80): the pretrained
+        target g (only with a frozen trunk)."""
+        batch = next(iter(images.values())).shape[0]
+        features = self.tokenizer.trunk_features(self._flat_images(images))  # (B*C, 80, h, w)
+        tokens = features.flatten(2).transpose(1, 2)  # (B*C, T, 80)
+        return tokens.reshape(batch, len(self.camera_keys) * self.tokens_per_camera, -1)
