@@ -172,6 +172,20 @@ def test_position_probe_reads_positions_that_the_features_hold_and_not_others():
     assert bad["position_error_m"] > 0.9 * bad["slot_mean_error_m"]
     assert good["episodes"] == 20 and good["per_slot_error_m"][1] is not None
 
+    # Fit on the first 15 episodes, scored on the last 5: the held-out frames only score.
+    fit, scored = episodes < 15, episodes >= 15
+    transferred = position_probe(
+        holding[scored], positions[scored], present[scored], episodes[scored],
+        fit=(holding[fit], positions[fit], present[fit], episodes[fit]),
+    )
+    blind_transferred = position_probe(
+        blind[scored], positions[scored], present[scored], episodes[scored],
+        fit=(blind[fit], positions[fit], present[fit], episodes[fit]),
+    )
+    assert transferred["position_error_m"] < 0.02 < 0.1 < transferred["slot_mean_error_m"]
+    assert blind_transferred["position_error_m"] > 0.9 * blind_transferred["slot_mean_error_m"]
+    assert transferred["fit_episodes"] == 15 and transferred["episodes"] == 5
+
 
 def test_token_probe_reads_motion_from_features_that_hold_it_and_not_from_features_that_see_the_present():
     import numpy as np

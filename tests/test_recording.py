@@ -194,7 +194,7 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     preprocessor.save_pretrained(checkpoint)
     postprocessor.save_pretrained(checkpoint)
 
-    report = diagnose(str(checkpoint), str(root), frames=24, batch_size=8, seed=0)
+    report = diagnose(str(checkpoint), str(root), frames=24, batch_size=8, seed=0, fit_dataset_root=str(root))
     assert report["frames"] == 24 and report["objects_scored"] > 0
     for key in (
         "align_cosine",
@@ -209,6 +209,8 @@ def test_diagnose_scores_a_policy_against_the_real_future_of_a_recorded_dataset(
     assert 0.0 <= report["moving_object_accuracy"] <= 1.0 and 0.0 <= report["slot_presence_accuracy"] <= 1.0
     for key in ("position_error_now_m", "position_error_future_m", "position_error_future_slot_mean_m"):
         assert 0.0 <= report[key] < 10.0, key
+    for probe in report["scene_probe"].values():  # fit on the fit dataset's frames, scored on the others
+        assert probe["fit_frames"] == 24 and 0.0 <= probe["position_error_m"] < 10.0
     # The world model's future object embeddings, and the targets they aim at, read by the same linear probe.
     assert set(report["object_probe"]) == {"predicted", "target"}
     for probe in report["object_probe"].values():

@@ -136,14 +136,18 @@ def eval_command(
     return command + ([f"--env.task={tasks}"] if tasks else [])
 
 
-def diagnose_command(bin_dir: Path, checkpoint: Path, heldout: Path, report_path: Path) -> list[str]:
-    """Diagnose's scores of a checkpoint's world model on held-out expert episodes."""
+def diagnose_command(
+    bin_dir: Path, checkpoint: Path, heldout: Path, training_data: Path, report_path: Path
+) -> list[str]:
+    """Diagnose's scores of a checkpoint's world model on held-out expert episodes (its scene probe fit on
+    the training data)."""
     return [
         str(bin_dir / "python"),
         "-m",
         "lerobot_awm.tools.diagnose",
         f"--policy-path={checkpoint}",
         f"--dataset-root={heldout}",
+        f"--fit-dataset-root={training_data}",
         f"--frames={DIAGNOSE_FRAMES}",
         f"--out={report_path}",
     ]

@@ -205,7 +205,7 @@ class ExperimentRunner:
             return {}
         heldout = self.dataset_root(dataset, heldout=True)
         self.log(f"== diagnose {row.name} {dataset.suite_spec} {checkpoint.parent.name}")
-        command = diagnose_command(self.bin_dir, checkpoint, heldout, report_path)
+        command = diagnose_command(self.bin_dir, checkpoint, heldout, self.dataset_root(dataset), report_path)
         self.execute(command, report_path.with_suffix(".log"))
         return {"world_model": world_model_scores(json.loads(report_path.read_text()))}
 

@@ -20,8 +20,10 @@ activations (last Euler step) are compared with the real frame `future_offset` s
     direction cosine of the predicted vs the real displacement of the objects that really moved
     (lerobot_awm.tools.metrics);
   - scene_probe: how well each object's position now can be read linearly from the tokens of the online
-    encoder (what the DiT sees) and of the EMA target (what alignment aims at), on held-out episodes of the
-    dataset, against each slot's mean position (`metrics.position_probe`);
+    encoder (what the DiT sees) and of the target g (what alignment aims at), on the held-out episodes,
+    against each slot's mean position (`metrics.position_probe`). With `--fit-dataset-root` (the training
+    data) the probe is fit there, so that it measures the features and not how few scenes the held-out
+    episodes show;
   - object_probe: the same linear read of the future positions from Psi's predicted future object embeddings
     and from the target embeddings of the future frame: what a readout could get out of the world model, to
     tell a world model that does not know where objects go from a readout head that cannot read it;
@@ -61,7 +63,15 @@ from lerobot_awm.tools.offline import load_checkpoint, sample_frames
 from lerobot_awm.utils.files import write_json_atomically
 
 
-def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, seed: int) -> dict:
+def diagnose(
+    policy_path: str,
+    dataset_root: str,
+    frames: int,
+    batch_size: int,
+    seed: int,
+    fit_dataset_root: str | None = None,
+) -> dict:
+    """The report described above; `fit_dataset_root` (the training data): where scene_probe is fit."""
     torch.manual_seed(seed)
     policy, preprocessor = load_checkpoint(policy_path)
     cfg = policy.config
@@ -91,9 +101,7 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
         episodes.append(raw["episode_index"].numpy())
         if not world_model:
             continue
-        scene["online"].append(probe.scene_tokens.flatten(1).numpy())
-        if probe.target_scene_tokens is not None:
-            scene["target"].append(probe.target_scene_tokens.flatten(1).numpy())
+        add_scene_tokens(scene, probe)
         if probe.global_predicted is not None:
             valid = probe.future_valid[:, None].expand(probe.global_target.shape[:2])  # (B, M)
             matched, shuffled = matched_and_shuffled(probe.global_predicted, probe.global_target, valid)
@@ -165,8 +173,18 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
         )
         # What the encoders know of the scene: object positions now, read linearly from their tokens.
         positions, now_present = np.concatenate(real_now), np.concatenate(present)[:, 0]
+        fit = None
+        if fit_dataset_root is not None:
+            fit_loader = sample_frames(cfg, fit_dataset_root, frames, batch_size, seed)
+            fit = scene_features(policy, preprocessor, fit_loader)
         report["scene_probe"] = {
-            name: position_probe(np.concatenate(tokens), positions, now_present, np.concatenate(episodes))
+            name: position_probe(
+                np.concatenate(tokens),
+                positions,
+                now_present,
+                np.concatenate(episodes),
+                fit=(fit[0][name], *fit[1:]) if fit is not None else None,
+            )
             for name, tokens in scene.items()
             if tokens
         }
@@ -181,6 +199,29 @@ def diagnose(policy_path: str, dataset_root: str, frames: int, batch_size: int, 
             for name, embeddings in future_objects.items()
         }
     return report
+
+
+def add_scene_tokens(scene: dict[str, list], probe) -> None:
+    """Append a probe's scene tokens, flattened per frame: the online encoder's and the target g's."""
+    scene["online"].append(probe.scene_tokens.flatten(1).numpy())
+    if probe.target_scene_tokens is not None:
+        scene["target"].append(probe.target_scene_tokens.flatten(1).numpy())
+
+
+def scene_features(policy, preprocessor, loader) -> tuple[dict[str, np.ndarray], np.ndarray, ...]:
+    """Scene tokens of each frame ({"online", "target"} -> (N, F)), with the objects' positions now (N, K, 3),
+    their presence now (N, K) and each frame's episode (N,): what scene_probe is fit on."""
+    scene: dict[str, list] = {"online": [], "target": []}
+    positions, present, episodes = [], [], []
+    for raw in loader:
+        with torch.inference_mode():
+            probe = policy.probe_world_model(preprocessor(raw))
+        add_scene_tokens(scene, probe)
+        positions.append(probe.object_pose[:, 0, :, :3].numpy())
+        present.append(probe.object_present[:, 0].numpy())
+        episodes.append(raw["episode_index"].numpy())
+    tokens = {name: np.concatenate(rows) for name, rows in scene.items() if rows}
+    return tokens, np.concatenate(positions), np.concatenate(present), np.concatenate(episodes)
 
 
 @torch.inference_mode()
@@ -226,12 +267,20 @@ def main() -> None:
     parser.add_argument(
         "--dataset-root", required=True, help="held-out LeRobotDataset recorded like the training data"
     )
-    parser.add_argument("--frames", type=int, default=512, help="frames sampled from the dataset")
+    parser.add_argument(
+        "--fit-dataset-root",
+        default=None,
+        help="the training dataset: scene_probe is fit on its frames and scored on the held-out ones "
+        "(without it, on folds of the held-out episodes)",
+    )
+    parser.add_argument("--frames", type=int, default=512, help="frames sampled from each dataset")
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="also write the report here (JSON)")
     args = parser.parse_args()
-    report = diagnose(args.policy_path, args.dataset_root, args.frames, args.batch_size, args.seed)
+    report = diagnose(
+        args.policy_path, args.dataset_root, args.frames, args.batch_size, args.seed, args.fit_dataset_root
+    )
     print(write_json_atomically(args.out, report) if args.out else json.dumps(report, indent=1))
 
 

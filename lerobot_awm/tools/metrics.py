@@ -130,10 +130,18 @@ def out_of_fold_positions(features: np.ndarray, positions: np.ndarray, present: 
 
 
 def position_probe(features: np.ndarray, positions: np.ndarray, present: np.ndarray, episodes: np.ndarray,
-                   folds: int = 5) -> dict:
+                   fit: tuple[np.ndarray, ...] | None = None, folds: int = 5) -> dict:
     """How well object positions can be read linearly from features, on episodes the probe was not fit on,
-    against each slot's mean position (`out_of_fold_positions`; arrays as there)."""
-    predicted, slot_mean, ridge = out_of_fold_positions(features, positions, present, episodes, folds)
+    against each slot's mean position (arrays as in `out_of_fold_positions`).
+
+    `fit`: (features, positions, present, episodes) of other episodes, e.g. the training data, to fit the
+    probe on (`transferred_positions`); the frames given are then only scored. Without it the probe is fit on
+    folds of the given episodes themselves, which see few scenes each when the dataset is small.
+    """
+    if fit is None:
+        predicted, slot_mean, ridge = out_of_fold_positions(features, positions, present, episodes, folds)
+    else:
+        predicted, slot_mean, ridge = transferred_positions(*fit, features, folds)
     errors = np.linalg.norm(predicted - positions, axis=-1)  # (N, K)
     baseline = np.linalg.norm(slot_mean - positions, axis=-1)
 
@@ -147,7 +155,27 @@ def position_probe(features: np.ndarray, positions: np.ndarray, present: np.ndar
         "per_slot_error_m": per_slot(errors), "per_slot_slot_mean_error_m": per_slot(baseline),
         "ridge": ridge, "frames": int(len(features)), "episodes": int(len(np.unique(episodes))),
         "features": int(features.shape[1]),
+        "fit_on": "other episodes (fit set)" if fit is not None else "folds of these episodes",
+        **({"fit_frames": int(len(fit[0])), "fit_episodes": int(len(np.unique(fit[3])))} if fit else {}),
     }
+
+
+def transferred_positions(fit_features: np.ndarray, fit_positions: np.ndarray, fit_present: np.ndarray,
+                          fit_episodes: np.ndarray, features: np.ndarray,
+                          folds: int = 5) -> tuple[np.ndarray, np.ndarray, float]:
+    """Positions of `features` (N, F) read by a ridge probe fit on every frame of the fit set, with the ridge
+    strength picked on folds of the fit set's episodes (the scored frames choose nothing). Returns (predicted
+    (N, K, 3), the fit set's mean position per slot (N, K, 3), ridge strength)."""
+    ridge = out_of_fold_positions(fit_features, fit_positions, fit_present, fit_episodes, folds)[2]
+    mean, std = fit_features.mean(0), fit_features.std(0) + 1e-6
+    x_fit, x = (fit_features - mean) / std, (features - mean) / std
+    target = fit_positions.reshape(len(fit_positions), -1)  # (n, 3K)
+    y_mean = target.mean(0)
+    dual = np.linalg.solve(x_fit @ x_fit.T + ridge * np.eye(len(x_fit)), target - y_mean)
+    predicted = (x @ x_fit.T @ dual + y_mean).reshape(len(features), *fit_positions.shape[1:])
+    counts = np.maximum(fit_present.sum(0), 1)[:, None]  # (K, 1)
+    slot_mean = (fit_positions * fit_present[..., None]).sum(0) / counts  # (K, 3)
+    return predicted, np.broadcast_to(slot_mean, predicted.shape), ridge
 
 
 def token_probe(features: np.ndarray, real_now: np.ndarray, real_future: np.ndarray, present: np.ndarray,
