@@ -125,8 +125,13 @@ class FakeCLIs:
             (out / "eval_info.json").write_text(json.dumps({"per_task": per_task}))
             with open(flags["env.outcomes_file"], "a") as outcomes:  # what the suites' envs append
                 for entry in per_task:
+                    colour = entry["task_group"].rsplit("-", 1)[-1]
                     for i, success in enumerate(entry["metrics"]["successes"]):
-                        outcome = {"task": entry["task_group"], "is_success": success}
+                        outcome = {
+                            "task": entry["task_group"],
+                            "is_success": success,
+                            "instruction": f"go to the {colour} one, take {i % 2}",
+                        }
                         if entry["task_group"].endswith(("-blue", "-green")):
                             outcome["did_other_task"] = not success and i % 2 == 0
                         outcomes.write(json.dumps(outcome) + "\n")
@@ -405,6 +410,15 @@ def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):
             assert len(other) == 5 and not any(o and s for o, s in zip(other, successes, strict=True))
     assert "(other task " in markdown(results)
     assert "| a marker under both |" in markdown(results)
+    # Each episode's phrasing is kept, and the report counts where each phrasing led.
+    cell = next(iter(results["cells"].values()))
+    first_two = ["go to the blue one, take 0", "go to the blue one, take 1"]
+    assert cell["instructions"]["reach-blue"][:2] == first_two
+    phrasing = r"\| \S+ \| reach-blue \| go to the blue one, take 0 \| (\d+) \| (\d+) \| (\d+) \|"
+    table = re.search(phrasing, markdown(results))
+    named = sum(cell["successes"]["reach-blue"][0::2])
+    other = sum(cell["did_other_task"]["reach-blue"][0::2])
+    assert table and table.groups() == ("3", str(named), str(other))
     # A row with seeds still to run shows the other task beside each finished seed's success.
     results["experiment"]["seeds"] = [0, 1]
     incomplete = r"incomplete \(1/2 seeds\) \| \| \| seed 0: [0-9.]+ \(other task [0-9.]+\)"

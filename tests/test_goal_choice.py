@@ -122,6 +122,14 @@ def test_outcomes_file_counts_success_the_other_task_and_neither(tmp_path, capsy
     assert summary["reach-blue"] == {"episodes": 2, "success": 0.0, "did_other_task": 0.5, "neither": 0.5}
     outcomes_main([str(path)])
     assert "reach-blue" in capsys.readouterr().out
+    # Each episode's outcome names the phrasing it was given; per phrasing, the shares add up per task.
+    by_instruction = summarize(path, by_instruction=True)
+    blue_phrasings = [key for key in by_instruction if key.startswith("reach-blue: ")]
+    assert blue_phrasings and sum(by_instruction[k]["episodes"] for k in blue_phrasings) == 2
+    phrasings = envs["blue"].spec_task.instructions(envs["blue"].instruction_split)
+    assert all(key.removeprefix("reach-blue: ") in phrasings for key in blue_phrasings)
+    outcomes_main([str(path), "--by-instruction"])
+    assert blue_phrasings[0] in capsys.readouterr().out
     path.write_text(path.read_text() + "not json\n")
     with pytest.raises(ValueError, match="line 4: expected a JSON outcome"):
         summarize(path)

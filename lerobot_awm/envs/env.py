@@ -135,7 +135,11 @@ class SuiteEnv(gym.Env, abc.ABC):
         if self._done:
             info["final_info"] = {"task": self.task, "is_success": is_success, **self._final_info(is_success)}
             if self.outcomes_file is not None:
-                where = {"sim_seed": self.scene_seed, "evaluation": self.evaluation_id}
+                where = {
+                    "sim_seed": self.scene_seed,
+                    "evaluation": self.evaluation_id,
+                    "instruction": self.task_description,
+                }
                 append_outcome(self.outcomes_file, {**info["final_info"], **where})
         return self._observation(), float(reward), is_success, truncated, info
 

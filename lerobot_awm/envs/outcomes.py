@@ -1,12 +1,13 @@
 """Per-episode outcomes of an evaluation beyond success, which lerobot-eval does not record.
 
 `lerobot-eval --env.type=awm_metaworld --env.task=goal-choice6 --env.outcomes_file=F ...` makes every env
-append one JSON line per finished episode to F (task, scene seed, success, and for goal-choice tasks whether
-the episode went to the goal the instruction did not name); then
+append one JSON line per finished episode to F (task, scene seed, the instruction it was given, success, and
+for goal-choice tasks whether the episode went to the goal the instruction did not name); then
 
-    python -m lerobot_awm.envs.outcomes F
+    python -m lerobot_awm.envs.outcomes F [--by-instruction]
 
-prints per task the share of episodes that succeeded, did the other task, or neither. Lines are appended with
+prints per task (or per task and phrasing) the share of episodes that succeeded, did the other task, or
+neither. Lines are appended with
 one write each, so the envs of an async vector env (separate processes) can share the file. Every line names
 its evaluation (one id per `create_envs`: a lerobot-eval run, or one evaluation inside lerobot-train), and
 what is read back is the file's last evaluation, so a file reused by several runs never mixes them.
@@ -46,6 +47,18 @@ def read_other_task(path: str | os.PathLike) -> dict[str, list[int]] | None:
     return dict(per_task) or None
 
 
+def read_instructions(path: str | os.PathLike) -> dict[str, list[str]] | None:
+    """Per task, the instruction of each episode of the last evaluation in the order they ended; None when the
+    file is absent or its lines carry no instruction."""
+    if not Path(path).exists():
+        return None
+    per_task: dict[str, list[str]] = defaultdict(list)
+    for outcome in last_evaluation(path):
+        if "instruction" in outcome:
+            per_task[outcome["task"]].append(outcome["instruction"])
+    return dict(per_task) or None
+
+
 def last_evaluation(path: str | os.PathLike) -> list[dict]:
     """The outcomes of the file's last evaluation (lines without an evaluation id count as one)."""
     outcomes = _outcomes(path)
@@ -66,14 +79,15 @@ def _outcomes(path: str | os.PathLike) -> list[dict]:
     return outcomes
 
 
-def summarize(path: str | os.PathLike) -> dict[str, dict[str, float]]:
+def summarize(path: str | os.PathLike, by_instruction: bool = False) -> dict[str, dict[str, float]]:
     """{task: {episodes, success, did_other_task, neither}} (shares of that task's episodes) in the file's
-    last evaluation."""
+    last evaluation; `by_instruction`: keyed by "task: instruction" instead."""
     counts: dict[str, dict[str, int]] = defaultdict(
         lambda: {"episodes": 0, "success": 0, "did_other_task": 0}
     )
     for outcome in last_evaluation(path):
-        count = counts[outcome["task"]]
+        key = f"{outcome['task']}: {outcome.get('instruction', '?')}" if by_instruction else outcome["task"]
+        count = counts[key]
         count["episodes"] += 1
         count["success"] += bool(outcome["is_success"])
         count["did_other_task"] += bool(outcome.get("did_other_task", False))
@@ -92,12 +106,14 @@ def summarize(path: str | os.PathLike) -> dict[str, dict[str, float]]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m lerobot_awm.envs.outcomes", description=__doc__)
     parser.add_argument("outcomes_file", type=Path, help="the file given to --env.outcomes_file")
+    parser.add_argument("--by-instruction", action="store_true", help="one line per task and phrasing")
     args = parser.parse_args(argv)
-    summary = summarize(args.outcomes_file)
-    print(f"{'task':<24} {'episodes':>8} {'success':>8} {'other':>8} {'neither':>8}")
+    summary = summarize(args.outcomes_file, args.by_instruction)
+    width = max([24, *map(len, summary)])
+    print(f"{'task':<{width}} {'episodes':>8} {'success':>8} {'other':>8} {'neither':>8}")
     for task, row in sorted(summary.items()):
         shares = " ".join(f"{100 * row[k]:>7.0f}%" for k in ("success", "did_other_task", "neither"))
-        print(f"{task:<24} {row['episodes']:>8} {shares}")
+        print(f"{task:<{width}} {row['episodes']:>8} {shares}")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
-"""Goal-choice scenes in the tables: how often a policy did the task it was not asked for, and what each
-instruction of a pair led to on the very same scene."""
+"""Goal-choice scenes in the tables: how often a policy did the task it was not asked for, what each
+instruction of a pair led to on the very same scene, and what each phrasing led to."""
 
 from __future__ import annotations
 
@@ -77,5 +77,50 @@ def instruction_pair_table(results: dict, dataset_key: str, budget: int) -> list
         "| row | seeds | scenes | a marker under both | the named one under both | the same one under both "
         "| the other one under both |",
         "|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def phrasing_counts(cells: list[dict]) -> dict[tuple[str, str], dict[str, int]]:
+    """{(task, instruction): {episodes, named, other}} over goal-choice cells' episodes: which phrasings send
+    the policy to the named goal (cells from before instructions were recorded are skipped)."""
+    counts: dict[tuple[str, str], dict[str, int]] = {}
+    for cell in cells:
+        for task, other in cell.get("did_other_task", {}).items():
+            instructions = cell.get("instructions", {}).get(task)
+            if instructions is None:
+                continue
+            named = cell["successes"][task]
+            for sentence, success, went_other in zip(instructions, named, other, strict=True):
+                count = counts.setdefault((task, sentence), {"episodes": 0, "named": 0, "other": 0})
+                count["episodes"] += 1
+                count["named"] += int(success)
+                count["other"] += int(went_other)
+    return counts
+
+
+def phrasing_table(results: dict, dataset_key: str, budget: int) -> list[str]:
+    """`phrasing_counts` of every row with recorded instructions, over its finished seeds."""
+    rows = []
+    for row in results["experiment"]["rows"]:
+        cells = [
+            c
+            for c in results["cells"].values()
+            if (c["row"], c["dataset"], c["budget"]) == (row["name"], dataset_key, budget)
+        ]
+        for (task, sentence), count in sorted(phrasing_counts(cells).items()):
+            rows.append(
+                f"| {row['name']} | {task} | {sentence} | {count['episodes']} | {count['named']} | "
+                f"{count['other']} |"
+            )
+    if not rows:
+        return []
+    return [
+        "",
+        "Goal-choice episodes by the phrasing they were given (over the row's seeds): how many reached the "
+        "named goal and how many the other one.",
+        "",
+        "| row | task | instruction | episodes | named goal | other goal |",
+        "|---|---|---|---|---|---|",
         *rows,
     ]

@@ -12,7 +12,7 @@ from collections import Counter
 import numpy as np
 
 from lerobot_awm.experiments.diagnostic_tables import loss_weighting_table, world_model_table
-from lerobot_awm.experiments.goal_choice import instruction_pair_table, other_task_text
+from lerobot_awm.experiments.goal_choice import instruction_pair_table, other_task_text, phrasing_table
 from lerobot_awm.experiments.spec import Dataset
 from lerobot_awm.experiments.stats import METHOD, interval, paired_difference, percent, summarize
 
@@ -123,6 +123,7 @@ def markdown(results: dict) -> str:
                     f"| {interval(overall)} | {per_seed} | {delta_text} | {entry['train_s_per_step']:.2f} |"
                 )
             lines += instruction_pair_table(results, key, budget)
+            lines += phrasing_table(results, key, budget)
             lines += world_model_table(results, key, budget)
             lines += loss_weighting_table(results, key, budget)
     return "\n".join(lines) + "\n"

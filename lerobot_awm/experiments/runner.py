@@ -19,7 +19,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from lerobot_awm.envs.outcomes import read_other_task
+from lerobot_awm.envs.outcomes import read_instructions, read_other_task
 from lerobot_awm.experiments.commands import (
     OUTCOMES_FILE,
     checkpoint_dir,
@@ -148,6 +148,7 @@ class ExperimentRunner:
                 eval_s = self.execute(command, run_dir / f"eval_{budget}.log")
                 successes = read_successes(eval_dir / "eval_info.json")
                 other_task = read_other_task(eval_dir / OUTCOMES_FILE)
+                instructions = read_instructions(eval_dir / OUTCOMES_FILE)
                 self.results["cells"][cell_key(row, dataset, seed, budget)] = {
                     "row": row.name,
                     "policy": row.policy,
@@ -160,6 +161,7 @@ class ExperimentRunner:
                     "successes": successes,
                     "success_rate": success_rate(successes),
                     **({"did_other_task": other_task} if other_task else {}),
+                    **({"instructions": instructions} if instructions else {}),
                     **self.world_model(row, dataset, checkpoint, run_dir / f"diagnose_{budget}.json"),
                     **({"loss_weighting": train["loss_weighting"]} if train.get("loss_weighting") else {}),
                     "train_s": train["train_s"],
