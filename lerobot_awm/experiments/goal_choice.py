@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from lerobot_awm.envs.metaworld.tasks import GOAL_COLOURS
+from lerobot_awm.experiments.results_file import cells_of
 from lerobot_awm.experiments.stats import percent
 
 
@@ -56,11 +57,7 @@ def instruction_pair_table(results: dict, dataset_key: str, budget: int) -> list
     """`instruction_pairs` of every row with goal-choice pairs, over its finished seeds."""
     rows = []
     for row in results["experiment"]["rows"]:
-        cells = [
-            c
-            for c in results["cells"].values()
-            if (c["row"], c["dataset"], c["budget"]) == (row["name"], dataset_key, budget)
-        ]
+        cells = cells_of(results, row["name"], dataset_key, budget)
         counts = instruction_pairs(cells)
         if counts["pairs"]:
             rows.append(
@@ -103,11 +100,7 @@ def phrasing_table(results: dict, dataset_key: str, budget: int) -> list[str]:
     """`phrasing_counts` of every row with recorded instructions, over its finished seeds."""
     rows = []
     for row in results["experiment"]["rows"]:
-        cells = [
-            c
-            for c in results["cells"].values()
-            if (c["row"], c["dataset"], c["budget"]) == (row["name"], dataset_key, budget)
-        ]
+        cells = cells_of(results, row["name"], dataset_key, budget)
         for (task, sentence), count in sorted(phrasing_counts(cells).items()):
             rows.append(
                 f"| {row['name']} | {task} | {sentence} | {count['episodes']} | {count['named']} | "

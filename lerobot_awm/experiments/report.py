@@ -13,6 +13,7 @@ import numpy as np
 
 from lerobot_awm.experiments.diagnostic_tables import loss_weighting_table, world_model_table
 from lerobot_awm.experiments.goal_choice import instruction_pair_table, other_task_text, phrasing_table
+from lerobot_awm.experiments.results_file import cells_of
 from lerobot_awm.experiments.spec import Dataset
 from lerobot_awm.experiments.stats import METHOD, interval, paired_difference, percent, summarize
 
@@ -95,11 +96,7 @@ def markdown(results: dict) -> str:
             for row in experiment["rows"]:
                 entry = table.get(f"{row['name']}|{key}|{budget}")
                 if entry is None:  # not every seed yet: the seeds done so far, without a mean or interval
-                    done = {
-                        c["seed"]: c
-                        for c in results["cells"].values()
-                        if (c["row"], c["dataset"], c["budget"]) == (row["name"], key, budget)
-                    }
+                    done = {c["seed"]: c for c in cells_of(results, row["name"], key, budget)}
                     so_far = ", ".join(
                         f"seed {s}: {percent(done[s]['success_rate'])}{other_task_text([done[s]])}"
                         for s in sorted(done)
@@ -112,11 +109,7 @@ def markdown(results: dict) -> str:
                 delta = entry.get("difference_vs_" + reference)
                 delta_text = f"{percent(delta['mean'])} {interval(delta)}" if delta else "—"
                 per_seed = ", ".join(percent(v) for v in overall["per_seed"])
-                cells = [
-                    c
-                    for c in results["cells"].values()
-                    if (c["row"], c["dataset"], c["budget"]) == (row["name"], key, budget)
-                ]
+                cells = cells_of(results, row["name"], key, budget)
                 success = percent(overall["mean"]) + other_task_text(cells)
                 lines.append(
                     f"| {row['name']} | {success} | {percent(overall['std_over_seeds'])} "

@@ -44,6 +44,15 @@ def cell_key(row: Row, dataset: Dataset, seed: int, budget: int) -> str:
     return f"{row.name}|{dataset.key}|seed{seed}|{budget}"
 
 
+def cells_of(results: dict, row_name: str, dataset_key: str, budget: int) -> list[dict]:
+    """The finished cells of one row on one dataset at one budget (every seed done so far)."""
+    return [
+        c
+        for c in results["cells"].values()
+        if (c["row"], c["dataset"], c["budget"]) == (row_name, dataset_key, budget)
+    ]
+
+
 def scene_seeds(experiment: Experiment) -> dict:
     first = FIRST_SCENE_SEED
     return {
