@@ -55,6 +55,8 @@ class AWMVLAConfig(PreTrainedConfig):
     pretrained_vision_model: str | None = None  # Hub id or local path used when vision_backbone="pretrained"
     cnn_channels: tuple[int, ...] = (32, 64, 128)  # CNN stage widths; stage 1 is a stride-4 patchify conv
     language_model_path: str | None = None  # Frozen sentence encoder; None = the bundled all-MiniLM-L6-v2
+    instruction_paraphrases: str | None = None  # JSON {task string: [paraphrases]}: in training half the
+    # samples get one of their instruction's paraphrases instead (None: no augmentation)
 
     # Transformers
     hidden_dim: int = 128  # Width of the fuser, Q-former and DiT

@@ -7,7 +7,7 @@ action chunks, and exposes what the world model predicts (`probe`) for the tools
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import torch
@@ -22,6 +22,7 @@ from lerobot_awm.policy.components.vision import MultiCameraEncoder
 from lerobot_awm.policy.components.vl_encoder import VisionLanguageEncoder
 from lerobot_awm.policy.configuration_awm_vla import AWMVLAConfig
 from lerobot_awm.policy.inputs import Frames, Observation, read_actions, read_objects, read_observation
+from lerobot_awm.policy.instruction_augmentation import InstructionAugmenter
 from lerobot_awm.policy.loss_weighting import LossWeighting
 from lerobot_awm.policy.objectives import (
     FlowMatchingObjective,
@@ -74,6 +75,7 @@ class AWMVLAModel(nn.Module):
         first_image = next(iter(config.image_features.values()))
         # Frozen and outside the state dict on purpose (see language.py).
         self.instructions = InstructionEmbedder(config.language_model_path)
+        self.instruction_augmenter: InstructionAugmenter | None = None  # read when training starts
         cameras = MultiCameraEncoder(
             camera_keys=list(config.image_features),
             image_shape=tuple(config.image_resize_shape or first_image.shape[1:]),
@@ -142,6 +144,12 @@ class AWMVLAModel(nn.Module):
             return TargetView(features, features)
         return TargetView(*self.target_encoder(frames.images, *language, return_camera_tokens=True))
 
+    def _augmenter(self) -> InstructionAugmenter:
+        """Read on first training use: evaluating a checkpoint needs no paraphrase file."""
+        if self.instruction_augmenter is None:
+            self.instruction_augmenter = InstructionAugmenter.from_file(self.config.instruction_paraphrases)
+        return self.instruction_augmenter
+
     def _language(self, observation: Observation) -> tuple[Tensor, Tensor]:
         return self.instructions(observation.instructions, self.action_head.action_position.device)
 
@@ -183,6 +191,8 @@ class AWMVLAModel(nn.Module):
                 f"awm_vla.forward: the batch has no `{ACTION}`; expected (B, {cfg.chunk_size}, action_dim)."
             )
         observation = read_observation(batch, cfg, need_future=cfg.uses_future_frames)
+        if self.training and cfg.instruction_paraphrases:
+            observation = replace(observation, instructions=self._augmenter()(observation.instructions))
         language = self._language(observation)
         context = self.vl_encoder(observation.current.images, *language)  # (B, Q, D)
         targets = None if action_free else read_actions(batch, cfg, observation.batch_size)
