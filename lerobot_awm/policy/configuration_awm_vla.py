@@ -83,8 +83,8 @@ class AWMVLAConfig(PreTrainedConfig):
     mgda_normalization: str = "l2"  # MGDA gradient normalisation: "none" (exact guarantee), "l2", "loss(+)"
     global_alignment_weight: float = 0.2  # Weight of the global alignment loss when loss_weighting="fixed"
     object_alignment_weight: float = 0.2  # Weight of the object alignment loss when loss_weighting="fixed"
-    ema_decay: float = 0.995  # EMA target's rate (target <- decay * target + ...); 1.0 = frozen. Unused with
-    # a frozen trunk, which is its own target
+    ema_decay: float = 0.995  # EMA rate of the target (target <- decay * target + ...); 1.0 = frozen. Unused
+    # with a frozen trunk, which is its own target
     rationale_dir: str | None = None  # Write each episode's rationales here as JSON (e.g. in an eval run)
 
     # Optimizer and scheduler presets
