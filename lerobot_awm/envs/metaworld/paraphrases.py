@@ -76,15 +76,13 @@ def paraphrases(task: str) -> list[str]:
     """Every paraphrase of goal-choice task `task`, in a fixed order."""
     colour = TASKS[task].goal_choice
     other = next(c for c in GOAL_COLOURS if c != colour)
-    sentences = []
-    for action, phrase, noun, frame in itertools.product(
-        ACTIONS[family(task)], GOAL_PHRASES, GOAL_NOUNS, FRAMES
-    ):
-        goal = phrase.format(c=colour, o=other, n=noun)
-        sentence = frame.format(action=action.format(goal=goal), o=other, n=noun)
-        if sentence not in sentences:
-            sentences.append(sentence)
-    return sentences
+    sentences = (
+        frame.format(action=action.format(goal=phrase.format(c=colour, o=other, n=noun)), o=other, n=noun)
+        for action, phrase, noun, frame in itertools.product(
+            ACTIONS[family(task)], GOAL_PHRASES, GOAL_NOUNS, FRAMES
+        )
+    )
+    return list(dict.fromkeys(sentences))  # distinct, in order
 
 
 def paraphrase_table(task_names: list[str]) -> dict[str, list[str]]:
@@ -98,8 +96,7 @@ def paraphrase_table(task_names: list[str]) -> dict[str, list[str]]:
                 f"{sorted(t for t, spec in TASKS.items() if spec.goal_choice)})"
             )
         for phrasing in TASKS[task].train_instructions:
-            merged = table.setdefault(phrasing, [])
-            merged += [s for s in paraphrases(task) if s not in merged]
+            table[phrasing] = list(dict.fromkeys([*table.get(phrasing, []), *paraphrases(task)]))
     return table
 
 

@@ -36,8 +36,7 @@ class FeatureCache:
         self.max_bytes = max_bytes
         self.entries: dict[bytes, Tensor] = {}
         self.nbytes = 0
-        self.hits = 0
-        self.misses = 0
+        self.hits = 0  # images read from the cache (or computed earlier in the same batch)
         self._full_logged = False
 
     def __len__(self) -> int:
@@ -57,7 +56,6 @@ class FeatureCache:
                 fresh[digest] = features
                 self._keep(digest, features)
         self.hits += len(digests) - len(unseen)
-        self.misses += len(unseen)
         return torch.stack([fresh[d] if d in fresh else self.entries[d] for d in digests])
 
     def _keep(self, digest: bytes, features: Tensor) -> None:
