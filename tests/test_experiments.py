@@ -18,6 +18,8 @@ import numpy as np
 import pytest
 from lerobot.envs.configs import EnvConfig
 
+from lerobot_awm.envs.metaworld import paraphrases
+from lerobot_awm.envs.metaworld.tasks import TASKS
 from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.experiments.__main__ import main as experiments_main
 from lerobot_awm.experiments.commands import ENV_TYPES, cli_environment, data_path
@@ -63,7 +65,9 @@ class FakeCLIs:
         if self.fail_on is not None and len(self.calls) == self.fail_on:
             raise RuntimeError("interrupted")
         flags = dict(arg[2:].split("=", 1) for arg in command if arg.startswith("--") and "=" in arg)
-        if command[1:3] == ["-m", "lerobot_awm.envs.recording"]:
+        if command[1:3] == ["-m", "lerobot_awm.envs.metaworld.paraphrases"]:
+            paraphrases.main(command[3:])  # the real table: it is built in milliseconds
+        elif command[1:3] == ["-m", "lerobot_awm.envs.recording"]:
             root = Path(command[command.index("--root") + 1])
             (root / "meta").mkdir(parents=True)
             (root / "meta" / "info.json").write_text("{}")
@@ -427,6 +431,36 @@ def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):
     ordinary = runner(tmp_path / "plain", FakeCLIs(), seeds=[0], budgets=[2])
     ordinary.run()
     assert all("did_other_task" not in c for c in ordinary.results["cells"].values())
+
+
+def test_a_paraphrase_row_trains_on_the_table_the_runner_builds_once_for_its_dataset(tmp_path):
+    choice = [{"suite_spec": "metaworld:reach-table-blue,reach-table-green", "episodes_per_task": 2,
+               "render_size": 32}]
+    rows = [{"name": "awm", "policy": "awm_vla"},
+            {"name": "awm_paraphrases", "policy": "awm_vla",
+             "flags": ["--policy.instruction_paraphrases={paraphrases}"]}]
+    clis = FakeCLIs()
+    experiment = runner(tmp_path, clis, rows=rows, datasets=choice, seeds=[0, 1], budgets=[2])
+    experiment.run()
+    builds = [c for c in clis.calls if c[1:3] == ["-m", "lerobot_awm.envs.metaworld.paraphrases"]]
+    assert len(builds) == 1  # deterministic: built once, read by every seed
+    trains = [c for c in clis.calls if c[0].endswith("lerobot-train")]
+    flags = [f for c in trains for f in c if f.startswith("--policy.instruction_paraphrases=")]
+    assert len(trains) == 4 and len(flags) == 2
+    table = json.loads(Path(flags[0].partition("=")[2]).read_text())
+    assert set(table) == {*TASKS["reach-table-blue"].train_instructions,
+                          *TASKS["reach-table-green"].train_instructions}
+    # The results keep the placeholder, which names the same table on any machine.
+    cell = experiment.results["cells"][next(k for k in experiment.results["cells"] if "awm_paraphrases" in k)]
+    assert cell["flags"] == ["--policy.instruction_paraphrases={paraphrases}"]
+
+
+def test_a_paraphrase_row_on_a_suite_without_a_generator_is_refused_naming_the_placeholder(tmp_path):
+    rows = [{"name": "awm_paraphrases", "policy": "awm_vla",
+             "flags": ["--policy.instruction_paraphrases={paraphrases}"]}]
+    aloha = [{"suite_spec": "aloha:transfer_cube", "episodes_per_task": 2, "render_size": 32}]
+    with pytest.raises(ValueError, match=r"\{paraphrases\}.*expected metaworld:"):
+        runner(tmp_path, FakeCLIs(), rows=rows, datasets=aloha, seeds=[0], budgets=[2]).run()
 
 
 def test_instruction_pairs_tell_a_policy_that_ignores_the_words_from_one_that_follows_them():

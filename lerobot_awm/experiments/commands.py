@@ -18,6 +18,9 @@ ENV_TYPES = {"metaworld": "awm_metaworld", "aloha": "awm_aloha"}
 DIAGNOSE_FIRST_SEED = 100_000  # recorder seeds of the held-out episodes: beyond every training attempt
 DIAGNOSE_FRAMES = 256
 OUTCOMES_FILE = "outcomes.jsonl"  # per-episode outcomes the suites' envs append (lerobot_awm.envs.outcomes)
+# In a row's flags, the paraphrase file the runner builds for the dataset's goal-choice tasks (a path that
+# depends on the work directory cannot be written into a committed experiment file).
+PARAPHRASES = "{paraphrases}"
 
 
 def slug(text: str) -> str:
@@ -78,6 +81,18 @@ def record_command(bin_dir: Path, dataset: Dataset, episodes: int, root: Path, h
     ]
 
 
+def paraphrases_command(bin_dir: Path, dataset: Dataset, out: Path) -> list[str]:
+    """The paraphrase table of `dataset`'s goal-choice tasks (`lerobot_awm.envs.metaworld.paraphrases`)."""
+    suite, _, tasks = dataset.suite_spec.partition(":")
+    if suite != "metaworld" or not tasks:
+        raise ValueError(
+            f"a row flag names {PARAPHRASES}, which exists for Meta-World goal-choice tasks; dataset "
+            f"suite_spec {dataset.suite_spec!r}: expected metaworld:<task set or tasks>"
+        )
+    return [str(bin_dir / "python"), "-m", "lerobot_awm.envs.metaworld.paraphrases", "--tasks", tasks,
+            "--out", str(out)]
+
+
 def train_command(
     experiment: Experiment,
     bin_dir: Path,
@@ -86,12 +101,15 @@ def train_command(
     data_root: Path,
     seed: int,
     train_dir: Path,
+    paraphrases: Path | None = None,
 ) -> list[str]:
-    """One training run to the largest budget, with a checkpoint at every budget."""
+    """One training run to the largest budget, with a checkpoint at every budget (`paraphrases`: the file
+    that replaces PARAPHRASES in the row's flags)."""
+    flags = [flag.replace(PARAPHRASES, str(paraphrases)) if paraphrases else flag for flag in row.flags]
     return [
         str(bin_dir / "lerobot-train"),
         f"--policy.type={row.policy}",
-        *row.flags,
+        *flags,
         f"--policy.device={experiment.device}",
         "--policy.push_to_hub=false",
         f"--dataset.repo_id=local/{slug(dataset.key)}",

@@ -22,10 +22,12 @@ from pathlib import Path
 from lerobot_awm.envs.outcomes import read_instructions, read_other_task
 from lerobot_awm.experiments.commands import (
     OUTCOMES_FILE,
+    PARAPHRASES,
     checkpoint_dir,
     data_path,
     diagnose_command,
     eval_command,
+    paraphrases_command,
     record_command,
     run_command,
     slug,
@@ -231,6 +233,13 @@ class ExperimentRunner:
             self.execute(command, root.with_suffix(".log"))
         return root
 
+    def paraphrase_file(self, dataset: Dataset) -> Path:
+        """The paraphrase table of `dataset`'s goal-choice tasks, built on first use (it is deterministic)."""
+        path = self.work_dir / "data" / f"{slug(dataset.key)}_paraphrases.json"
+        if not path.is_file():
+            self.execute(paraphrases_command(self.bin_dir, dataset, path), path.with_suffix(".log"))
+        return path
+
     def train(self, row: Row, dataset: Dataset, data_root: Path, seed: int, train_dir: Path) -> dict:
         """One lerobot-train run to the largest budget with a checkpoint at every budget, or the one already
         finished in `train_dir`."""
@@ -243,7 +252,10 @@ class ExperimentRunner:
         self.log(f"== train {row.name} on {dataset.suite_spec}, seed {seed}, {steps} steps")
         load = os.getloadavg()[0]
         log_file = train_dir.parent / "train.log"
-        command = train_command(self.experiment, self.bin_dir, row, dataset, data_root, seed, train_dir)
+        paraphrases = self.paraphrase_file(dataset) if any(PARAPHRASES in f for f in row.flags) else None
+        command = train_command(
+            self.experiment, self.bin_dir, row, dataset, data_root, seed, train_dir, paraphrases
+        )
         train_s = self.execute(command, log_file)
         record = {
             "train_s": train_s,
