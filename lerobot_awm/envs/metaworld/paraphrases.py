@@ -95,8 +95,9 @@ def paraphrase_table(task_names: list[str]) -> dict[str, list[str]]:
                 f"paraphrases: {task!r} is not a goal-choice task (expected one of "
                 f"{sorted(t for t, spec in TASKS.items() if spec.goal_choice)})"
             )
+        sentences = paraphrases(task)
         for phrasing in TASKS[task].train_instructions:
-            table[phrasing] = list(dict.fromkeys([*table.get(phrasing, []), *paraphrases(task)]))
+            table[phrasing] = list(dict.fromkeys([*table.get(phrasing, []), *sentences]))
     return table
 
 
