@@ -57,6 +57,8 @@ class AWMVLAConfig(PreTrainedConfig):
     language_model_path: str | None = None  # Frozen sentence encoder; None = the bundled all-MiniLM-L6-v2
     instruction_paraphrases: str | None = None  # JSON {task string: [paraphrases]}: in training half the
     # samples get one of their instruction's paraphrases instead (None: no augmentation)
+    instruction_film: bool = False  # Scale and shift the camera tokens by the instruction (FiLM of a learned
+    # query's attention over its words) before the fuser, so that the words can select what the eyes report
 
     # Transformers
     hidden_dim: int = 128  # Width of the fuser, Q-former and DiT

@@ -96,6 +96,7 @@ class AWMVLAModel(nn.Module):
             fuser_layers=config.fuser_layers,
             qformer_layers=config.qformer_layers,
             num_queries=config.num_vl_queries,
+            instruction_film=config.instruction_film,
             **width,
         )
         self.action_head = FlowMatchingDiT(

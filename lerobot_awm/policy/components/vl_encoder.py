@@ -13,11 +13,45 @@ from lerobot_awm.policy.components.layers import QFormerBlock, SelfAttentionBloc
 from lerobot_awm.policy.components.vision import MultiCameraEncoder
 
 
+class InstructionFiLM(nn.Module):
+    """Scales and shifts every camera token by the instruction (FiLM), before any attention reads them.
+
+    Why: on goal-choice scenes the goal is the marker of the named colour, and attention over vision and
+    language tokens side by side left the policy at chance even on its training sentences: a multiplicative
+    path lets one word turn up the channels that report its colour, so what the queries attend to depends on
+    the instruction. The words are pooled by a learned query's attention over the frozen token embeddings
+    (uniform, i.e. the mean, at initialisation), so the colour word can outweigh the phrasing around it. The
+    output layer starts at zero: the module is the identity until training moves it.
+    """
+
+    def __init__(self, language_dim: int, dim: int):
+        super().__init__()
+        self.keys = nn.Linear(language_dim, language_dim, bias=False)
+        self.query = nn.Parameter(torch.zeros(language_dim))
+        self.to_scale_shift = nn.Linear(language_dim, 2 * dim)
+        nn.init.zeros_(self.to_scale_shift.weight)
+        nn.init.zeros_(self.to_scale_shift.bias)
+
+    def pool(self, language: Tensor, language_mask: Tensor) -> Tensor:
+        """language: (B, T, E) frozen token embeddings; language_mask: (B, T) valid. Returns (B, E)."""
+        scores = self.keys(language) @ self.query / language.shape[-1] ** 0.5  # (B, T)
+        scores = scores.masked_fill(~language_mask, torch.finfo(scores.dtype).min)
+        weights = scores.softmax(dim=-1) * language_mask  # (B, T); an instruction without tokens pools to 0
+        return (weights.unsqueeze(-1) * language).sum(dim=1)
+
+    def forward(self, camera_tokens: Tensor, language: Tensor, language_mask: Tensor) -> Tensor:
+        """camera_tokens: (B, Nv, D) -> (B, Nv, D) modulated by the instruction."""
+        scale, shift = self.to_scale_shift(self.pool(language, language_mask)).unsqueeze(1).chunk(2, dim=-1)
+        return camera_tokens * (1.0 + scale) + shift  # scale, shift: (B, 1, D)
+
+
 class VisionLanguageEncoder(nn.Module):
     def __init__(self, camera_encoder: MultiCameraEncoder, *, language_dim: int, dim: int, num_heads: int,
-                 mlp_ratio: float, dropout: float, fuser_layers: int, qformer_layers: int, num_queries: int):
+                 mlp_ratio: float, dropout: float, fuser_layers: int, qformer_layers: int, num_queries: int,
+                 instruction_film: bool):
         super().__init__()
         self.cameras = camera_encoder
+        self.instruction_film = InstructionFiLM(language_dim, dim) if instruction_film else None
         self.language_proj = nn.Sequential(
             nn.Linear(language_dim, dim), nn.GELU(approximate="tanh"), nn.Linear(dim, dim)
         )
@@ -36,10 +70,14 @@ class VisionLanguageEncoder(nn.Module):
         """images: key -> (B, 3, H, W); language: (B, T, E) frozen token embeddings; language_mask: (B, T)
         valid.
 
-        Returns (B, num_queries, D), and with `return_camera_tokens` also the camera tokens (B, Nv, D).
+        Returns (B, num_queries, D), and with `return_camera_tokens` also the camera tokens (B, Nv, D), before
+        the instruction modulates them (they embed the frame alone).
         """
         camera_tokens = self.cameras(images)  # (B, Nv, D)
-        vision_tokens = camera_tokens + self.modality_embed[0]
+        vision_tokens = camera_tokens
+        if self.instruction_film is not None:
+            vision_tokens = self.instruction_film(vision_tokens, language, language_mask)
+        vision_tokens = vision_tokens + self.modality_embed[0]
         language_tokens = self.language_proj(language) + self.modality_embed[1]  # (B, T, D)
         tokens = torch.cat([vision_tokens, language_tokens], dim=1)  # (B, Nv + T, D)
         vision_padding = torch.zeros(vision_tokens.shape[:2], dtype=torch.bool, device=tokens.device)
