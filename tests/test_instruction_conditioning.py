@@ -1,9 +1,11 @@
-"""`instruction_film`: the instruction scales and shifts the camera tokens before the fuser."""
+"""How the instruction reaches the actions: `instruction_film` (the words scale and shift the camera tokens),
+`instruction_dropout` and classifier-free `guidance_scale`."""
 
 from __future__ import annotations
 
+import pytest
 import torch
-from policy_helpers import tiny_policy, training_batch
+from policy_helpers import ACTION_DIM, inference_batch, tiny_config, tiny_policy, training_batch
 
 from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
 
@@ -50,3 +52,52 @@ def test_the_policy_trains_the_film_from_the_action_loss():
 
 def test_without_the_option_the_encoder_has_no_film():
     assert tiny_policy().model.vl_encoder.instruction_film is None
+
+
+def trained_one_step(**overrides):
+    """A tiny policy after one SGD step: adaLN-Zero gates start at zero, so before it the context (and the
+    words) change nothing."""
+    policy = tiny_policy(global_alignment=False, object_alignment=False, **overrides)
+    policy.train()
+    optimizer = torch.optim.SGD(policy.get_optim_params(), lr=0.5)
+    policy.forward(training_batch(policy.config))[0].backward()
+    optimizer.step()
+    return policy.eval()
+
+
+def test_guidance_without_instruction_dropout_is_refused_naming_both_fields():
+    with pytest.raises(ValueError, match="guidance_scale.*instruction_dropout > 0"):
+        tiny_config(guidance_scale=3.0)
+    with pytest.raises(ValueError, match="instruction_dropout.*in \\[0, 1\\)"):
+        tiny_config(instruction_dropout=1.0)
+
+
+def test_guidance_extrapolates_from_the_instruction_free_velocity_to_the_instructed_one():
+    policy = trained_one_step(instruction_dropout=0.2, num_inference_steps=1)  # one Euler step: linear in s
+    batch = inference_batch(policy.config)
+    noise = torch.randn(2, policy.config.chunk_size, ACTION_DIM, generator=torch.Generator().manual_seed(3))
+
+    def chunk(scale: float, tasks: list[str]) -> torch.Tensor:
+        policy.config.guidance_scale = scale
+        return policy.predict_action_chunk({**batch, "task": tasks}, noise=noise)
+
+    told, retold = ["push the block 0", "push the block 1"], ["open the drawer", "close the drawer"]
+    unguided = chunk(1.0, told)
+    assert not torch.allclose(unguided, chunk(1.0, retold))  # the words matter to the instructed velocity
+    torch.testing.assert_close(chunk(0.0, told), chunk(0.0, retold))  # scale 0: the words are never read
+    torch.testing.assert_close(chunk(1.0 + 1e-6, told), unguided, atol=1e-4, rtol=0)  # the two-pass path
+    extrapolated = unguided + 2 * (unguided - chunk(0.0, told))  # scale 3: twice as far again
+    torch.testing.assert_close(chunk(3.0, told), extrapolated, atol=1e-4, rtol=0)
+
+
+def test_instruction_dropout_hides_the_words_from_the_samples_it_draws():
+    def loss(policy, tasks: list[str]) -> float:
+        batch = {**training_batch(policy.config, seed=1), "task": tasks}
+        torch.manual_seed(5)  # the same flow-matching noise and dropout draws for both instructions
+        return policy.forward(batch)[0].item()
+
+    told = [f"push the block {i % 2}" for i in range(4)]
+    retold = ["open the drawer"] * 4
+    for dropout, words_matter in ((0.0, True), (0.999, False)):
+        policy = trained_one_step(instruction_dropout=dropout).train()
+        assert (loss(policy, told) != loss(policy, retold)) == words_matter

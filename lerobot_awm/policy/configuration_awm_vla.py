@@ -59,6 +59,10 @@ class AWMVLAConfig(PreTrainedConfig):
     # samples get one of their instruction's paraphrases instead (None: no augmentation)
     instruction_film: bool = False  # Scale and shift the camera tokens by the instruction (FiLM of a learned
     # query's attention over its words) before the fuser, so that the words can select what the eyes report
+    instruction_dropout: float = 0.0  # Share of training samples that see no instruction (its words masked):
+    # trains the instruction-free velocity that classifier-free guidance subtracts
+    guidance_scale: float = 1.0  # Classifier-free guidance at inference: v = v_free + scale * (v_instructed -
+    # v_free), which amplifies what the words change; 1 = the instructed velocity alone (one pass per step)
 
     # Transformers
     hidden_dim: int = 128  # Width of the fuser, Q-former and DiT
@@ -118,6 +122,13 @@ class AWMVLAConfig(PreTrainedConfig):
             f"in [1, chunk_size={self.chunk_size}]",
         )
         require(self.vision_backbone in VISION_BACKBONES, "vision_backbone", f"one of {VISION_BACKBONES}")
+        require(0.0 <= self.instruction_dropout < 1.0, "instruction_dropout", "in [0, 1)")
+        require(self.guidance_scale >= 0.0, "guidance_scale", "at least 0")
+        require(
+            self.guidance_scale == 1.0 or self.instruction_dropout > 0.0,
+            "guidance_scale",
+            "1.0 unless instruction_dropout > 0 (guidance needs the instruction-free velocity it trains)",
+        )
         require(
             self.vision_backbone != "pretrained" or bool(self.pretrained_vision_model),
             "pretrained_vision_model",
