@@ -37,14 +37,20 @@ def test_a_trained_film_makes_the_camera_tokens_depend_on_the_words_and_never_on
     torch.testing.assert_close(film(camera_tokens, padded_differently, mask), told_blue)
 
 
-def test_the_policy_trains_the_film_from_the_action_loss():
-    policy = tiny_policy(instruction_film=True, global_alignment=False, object_alignment=False)
+def trained_one_step(**overrides):
+    """A tiny policy-only model after one SGD step, gradients cleared: adaLN-Zero gates start at zero, so
+    before it the context (and the words) change nothing."""
+    policy = tiny_policy(global_alignment=False, object_alignment=False, **overrides)
     policy.train()
-    # adaLN-Zero blocks start as identity (zero gates), so the context gets gradients from the second step on.
-    optimizer = torch.optim.SGD(policy.get_optim_params(), lr=0.1)
+    optimizer = torch.optim.SGD(policy.get_optim_params(), lr=0.5)
     policy.forward(training_batch(policy.config))[0].backward()
     optimizer.step()
     optimizer.zero_grad(set_to_none=True)
+    return policy.eval()
+
+
+def test_the_policy_trains_the_film_from_the_action_loss():
+    policy = trained_one_step(instruction_film=True).train()
     policy.forward(training_batch(policy.config, seed=1))[0].backward()
     film = policy.model.vl_encoder.instruction_film
     assert film.to_scale_shift.weight.grad.abs().sum() > 0
@@ -52,17 +58,6 @@ def test_the_policy_trains_the_film_from_the_action_loss():
 
 def test_without_the_option_the_encoder_has_no_film():
     assert tiny_policy().model.vl_encoder.instruction_film is None
-
-
-def trained_one_step(**overrides):
-    """A tiny policy after one SGD step: adaLN-Zero gates start at zero, so before it the context (and the
-    words) change nothing."""
-    policy = tiny_policy(global_alignment=False, object_alignment=False, **overrides)
-    policy.train()
-    optimizer = torch.optim.SGD(policy.get_optim_params(), lr=0.5)
-    policy.forward(training_batch(policy.config))[0].backward()
-    optimizer.step()
-    return policy.eval()
 
 
 def test_guidance_without_instruction_dropout_is_refused_naming_both_fields():
