@@ -54,10 +54,15 @@ def load(path: str, overrides: dict):
 
 
 def swap_words(text: str, pair: tuple[str, str]) -> str:
-    """`text` with the whole words `pair[0]` and `pair[1]` exchanged."""
-    first, second = pair
-    return re.sub(rf"\b({re.escape(first)}|{re.escape(second)})\b",
-                  lambda m: second if m.group(1) == first else first, text)
+    """`text` with the whole words `pair[0]` and `pair[1]` exchanged, in any case ("Blue" -> "Green")."""
+    first, second = (word.lower() for word in pair)
+
+    def other(match: re.Match) -> str:
+        word = match.group(1)
+        swapped = second if word.lower() == first else first
+        return swapped.upper() if word.isupper() else swapped.capitalize() if word[0].isupper() else swapped
+
+    return re.sub(rf"\b({re.escape(first)}|{re.escape(second)})\b", other, text, flags=re.IGNORECASE)
 
 
 def open_loop_error(

@@ -26,6 +26,7 @@ from lerobot_awm.policy.instruction_augmentation import InstructionAugmenter
 from lerobot_awm.policy.loss_weighting import LossWeighting
 from lerobot_awm.policy.objectives import (
     FlowMatchingObjective,
+    FutureStateObjective,
     GlobalAlignmentObjective,
     ObjectAlignmentObjective,
     ObjectiveOutput,
@@ -121,6 +122,7 @@ class AWMVLAModel(nn.Module):
             if config.object_alignment
             else None
         )
+        self.future_state = FutureStateObjective(config) if config.future_state_weight > 0 else None
         self.loss_weighting = LossWeighting(
             config.loss_weighting,
             config.mgda_normalization,
@@ -229,7 +231,8 @@ class AWMVLAModel(nn.Module):
 
         future_view = self.encode_target(observation.future, language) if cfg.uses_alignment_target else None
         step = TrainingPass(
-            batch, observation, noised, dit, lambda frames: self.encode_target(frames, language), future_view
+            batch, observation, noised, context, dit, lambda frames: self.encode_target(frames, language),
+            future_view,
         )
         objectives = [self.global_alignment, self.object_alignment]
         if not action_free:
@@ -243,6 +246,12 @@ class AWMVLAModel(nn.Module):
             self.shared_parameters,
             dit.aligned_hidden,
         )
+        if self.future_state is not None:
+            # Outside the weighting: MGDA-UB balances gradients at the DiT's middle layer, which L_state,
+            # computed from the encoder's tokens alone, never reaches.
+            outputs[self.future_state.name] = self.future_state(step)
+            losses[self.future_state.name] = outputs[self.future_state.name].loss
+            loss = loss + cfg.future_state_weight * losses[self.future_state.name]
         info: dict[str, float] = {}
         for out in outputs.values():
             info.update(out.info)
