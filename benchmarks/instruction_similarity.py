@@ -3,12 +3,16 @@ much the phrasing does: the cosine between the pooled embeddings (the mean over 
 `pool_instruction` feeds the policy) of two goal-choice tasks' phrasings.
 
     HF_HUB_OFFLINE=1 python benchmarks/instruction_similarity.py [--tasks reach-table-blue,reach-table-green]
-        [--split train]
+        [--split train] [--policy CHECKPOINT]
 
 Prints three mean cosines: the same phrasing naming the other colour (phrasing i of one task against phrasing
 i of the other: the pairs are written as the same sentence with the colours exchanged), two phrasings of one
 task, and two different phrasings of the two tasks. When the first is near 1 and far above the second, a
 policy sees the phrasing in this embedding far more than the goal.
+
+With `--policy` (a checkpoint trained with `instruction_film=true`), also prints the weight its learned
+pooling gives each word piece of the first task's phrasings, and the same three cosines for that pooling
+instead of the mean: whether training taught the pooling to read the colour.
 """
 
 from __future__ import annotations
@@ -18,13 +22,39 @@ import re
 
 import torch
 
+from lerobot_awm import AWMVLAPolicy
 from lerobot_awm.envs.metaworld.tasks import TASKS
 from lerobot_awm.policy.components.language import InstructionEmbedder, pool_instruction
+from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
 
 
-def pooled(embedder: InstructionEmbedder, texts: list[str]) -> torch.Tensor:
+def pooled(
+    embedder: InstructionEmbedder, texts: list[str], film: InstructionFiLM | None = None
+) -> torch.Tensor:
     tokens, mask = embedder(texts, torch.device("cpu"))  # (N, T, E), (N, T)
-    return torch.nn.functional.normalize(pool_instruction(tokens, mask), dim=-1)  # (N, E)
+    with torch.no_grad():
+        vectors = pool_instruction(tokens, mask) if film is None else film.pool(tokens, mask)  # (N, E)
+    return torch.nn.functional.normalize(vectors, dim=-1)
+
+
+def print_cosines(first: torch.Tensor, second: torch.Tensor) -> None:
+    """first, second: (n, E) unit vectors of the two tasks' phrasings, phrasing i against phrasing i."""
+    across = first @ second.T  # (n, n)
+    within = first @ first.T  # (n, n)
+    off_diagonal = ~torch.eye(first.shape[0], dtype=torch.bool)
+    print(f"  same phrasing, other colour:       {across.diagonal().mean():.3f}")
+    print(f"  other phrasing, same colour:       {within[off_diagonal].mean():.3f}")
+    print(f"  other phrasing, other colour:      {across[off_diagonal].mean():.3f}")
+
+
+def print_pooling_weights(embedder: InstructionEmbedder, film: InstructionFiLM, texts: list[str]) -> None:
+    tokens, mask = embedder(texts, torch.device("cpu"))  # (N, T, E), (N, T)
+    with torch.no_grad():
+        weights = film.weights(tokens, mask)  # (N, T)
+    for i, text in enumerate(texts):
+        tokenizer = embedder.tokenizer
+        pieces = [tokenizer.cls_token, *tokenizer.tokenize(text), tokenizer.sep_token]
+        print("  " + " ".join(f"{piece}:{weights[i, j]:.2f}" for j, piece in enumerate(pieces)))
 
 
 def main() -> None:
@@ -33,6 +63,7 @@ def main() -> None:
     )
     parser.add_argument("--tasks", default="reach-table-blue,reach-table-green", help="two goal-choice tasks")
     parser.add_argument("--split", default="train", choices=("train", "heldout"), help="which phrasings")
+    parser.add_argument("--policy", help="an instruction_film checkpoint: also its learned pooling")
     args = parser.parse_args()
     names = args.tasks.split(",")
     if len(names) != 2 or any(name not in TASKS for name in names):
@@ -49,14 +80,18 @@ def main() -> None:
             raise SystemExit(f"--tasks: {b!r} is not {a!r} with the colours exchanged")
     n = len(phrasings[0])
     embedder = InstructionEmbedder(None)
-    first, second = pooled(embedder, list(phrasings[0])), pooled(embedder, list(phrasings[1]))  # (n, E) each
-    across = first @ second.T  # (n, n)
-    within = first @ first.T  # (n, n)
-    off_diagonal = ~torch.eye(n, dtype=torch.bool)
     print(f"{args.split} phrasings of {names[0]} and {names[1]} ({n} each), cosine of pooled embeddings:")
-    print(f"  same phrasing, other colour:       {across.diagonal().mean():.3f}")
-    print(f"  other phrasing, same colour:       {within[off_diagonal].mean():.3f}")
-    print(f"  other phrasing, other colour:      {across[off_diagonal].mean():.3f}")
+    print_cosines(pooled(embedder, list(phrasings[0])), pooled(embedder, list(phrasings[1])))
+    if args.policy:
+        policy = AWMVLAPolicy.from_pretrained(args.policy).eval()
+        film = policy.model.vl_encoder.instruction_film
+        if film is None:
+            raise SystemExit(f"--policy: {args.policy} was trained without instruction_film")
+        embedder = policy.model.instructions
+        print(f"{args.policy}'s learned pooling, weight of each word piece ({names[0]}):")
+        print_pooling_weights(embedder, film, list(phrasings[0]))
+        print("cosine of the embeddings it pools:")
+        print_cosines(pooled(embedder, list(phrasings[0]), film), pooled(embedder, list(phrasings[1]), film))
 
 
 if __name__ == "__main__":

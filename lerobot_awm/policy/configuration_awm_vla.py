@@ -59,6 +59,9 @@ class AWMVLAConfig(PreTrainedConfig):
     # samples get one of their instruction's paraphrases instead (None: no augmentation)
     instruction_film: bool = False  # Scale and shift the camera tokens by the instruction (FiLM of a learned
     # query's attention over its words) before the fuser, so that the words can select what the eyes report
+    instruction_contrast_weight: float = 0.0  # Weight of L_words, a supervised contrast that pulls the FiLM
+    # pooling's vectors of one goal's phrasings together and pushes other goals' apart (goals: the task
+    # strings sharing paraphrases); needs instruction_film and instruction_paraphrases; 0 = off
     instruction_dropout: float = 0.0  # Share of training samples that see no instruction (its words masked):
     # trains the instruction-free velocity that classifier-free guidance subtracts
     guidance_scale: float = 1.0  # Classifier-free guidance at inference: v = v_free + scale * (v_instructed -
@@ -127,6 +130,14 @@ class AWMVLAConfig(PreTrainedConfig):
         require(self.vision_backbone in VISION_BACKBONES, "vision_backbone", f"one of {VISION_BACKBONES}")
         require(0.0 <= self.instruction_dropout < 1.0, "instruction_dropout", "in [0, 1)")
         require(self.guidance_scale >= 0.0, "guidance_scale", "at least 0")
+        require(self.instruction_contrast_weight >= 0, "instruction_contrast_weight", "non-negative")
+        require(
+            self.instruction_contrast_weight == 0
+            or (self.instruction_film and bool(self.instruction_paraphrases)),
+            "instruction_contrast_weight",
+            "0 unless instruction_film=true and instruction_paraphrases is set (it shapes FiLM's pooling, "
+            "and the paraphrase table says which instructions name the same goal)",
+        )
         require(
             self.guidance_scale == 1.0 or self.instruction_dropout > 0.0,
             "guidance_scale",

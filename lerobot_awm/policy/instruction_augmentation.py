@@ -23,6 +23,23 @@ class InstructionAugmenter:
 
     def __init__(self, paraphrases: dict[str, list[str]]):
         self.paraphrases = {task: list(options) for task, options in paraphrases.items() if options}
+        # Task strings with the same set of paraphrases name the same goal (e.g. a dataset's five phrasings
+        # of one colour); a task the file does not name is a goal of its own.
+        groups: dict[frozenset[str], int] = {}
+        self._goal_of_task = {
+            task: groups.setdefault(frozenset(options), len(groups))
+            for task, options in self.paraphrases.items()
+        }
+
+    def goal_ids(self, instructions: list[str]) -> torch.Tensor:
+        """(B,) an integer per instruction, equal exactly when two instructions name the same goal."""
+        others: dict[str, int] = {}
+        first_other = len(self._goal_of_task)
+        return torch.tensor([
+            self._goal_of_task[text] if text in self._goal_of_task
+            else others.setdefault(text, first_other + len(others))
+            for text in instructions
+        ])
 
     @classmethod
     def from_file(cls, path: str | Path) -> InstructionAugmenter:

@@ -28,6 +28,7 @@ from lerobot_awm.policy.objectives import (
     FlowMatchingObjective,
     FutureStateObjective,
     GlobalAlignmentObjective,
+    InstructionContrastObjective,
     ObjectAlignmentObjective,
     ObjectiveOutput,
     ObjectTargets,
@@ -123,6 +124,11 @@ class AWMVLAModel(nn.Module):
             else None
         )
         self.future_state = FutureStateObjective(config) if config.future_state_weight > 0 else None
+        self.instruction_contrast = (
+            InstructionContrastObjective(self.vl_encoder.instruction_film.pool)
+            if config.instruction_contrast_weight > 0
+            else None
+        )
         self.loss_weighting = LossWeighting(
             config.loss_weighting,
             config.mgda_normalization,
@@ -215,6 +221,10 @@ class AWMVLAModel(nn.Module):
                 f"awm_vla.forward: the batch has no `{ACTION}`; expected (B, {cfg.chunk_size}, action_dim)."
             )
         observation = read_observation(batch, cfg, need_future=cfg.uses_future_frames)
+        # Goals are read from the dataset's own instructions, before augmentation replaces some of them.
+        goal_ids = (
+            self._augmenter().goal_ids(observation.instructions) if self.instruction_contrast else None
+        )
         if self.training and cfg.instruction_paraphrases:
             observation = replace(observation, instructions=self._augmenter()(observation.instructions))
         language = self._language(observation)
@@ -231,8 +241,8 @@ class AWMVLAModel(nn.Module):
 
         future_view = self.encode_target(observation.future, language) if cfg.uses_alignment_target else None
         step = TrainingPass(
-            batch, observation, noised, context, dit, lambda frames: self.encode_target(frames, language),
-            future_view,
+            batch, observation, noised, language, goal_ids, context, dit,
+            lambda frames: self.encode_target(frames, language), future_view,
         )
         objectives = [self.global_alignment, self.object_alignment]
         if not action_free:
@@ -246,12 +256,17 @@ class AWMVLAModel(nn.Module):
             self.shared_parameters,
             dit.aligned_hidden,
         )
-        if self.future_state is not None:
-            # Outside the weighting: MGDA-UB balances gradients at the DiT's middle layer, which L_state,
-            # computed from the encoder's tokens alone, never reaches.
-            outputs[self.future_state.name] = self.future_state(step)
-            losses[self.future_state.name] = outputs[self.future_state.name].loss
-            loss = loss + cfg.future_state_weight * losses[self.future_state.name]
+        # Outside the weighting: MGDA-UB balances gradients at the DiT's middle layer, which these losses,
+        # computed from the encoder's tokens or from the words alone, never reach.
+        auxiliary = (
+            (self.future_state, cfg.future_state_weight),
+            (self.instruction_contrast, cfg.instruction_contrast_weight),
+        )
+        for objective, weight in auxiliary:
+            if objective is not None:
+                outputs[objective.name] = objective(step)
+                losses[objective.name] = outputs[objective.name].loss
+                loss = loss + weight * losses[objective.name]
         info: dict[str, float] = {}
         for out in outputs.values():
             info.update(out.info)

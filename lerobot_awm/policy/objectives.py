@@ -1,5 +1,5 @@
-"""The training objectives of AWM-VLA (the paper's three and the optional L_state), each a small module
-with the same face.
+"""The training objectives of AWM-VLA (the paper's three, and the optional L_state and L_words), each a small
+module with the same face.
 
 Every objective reads one `TrainingPass` (what the shared network computed for a batch) and returns an
 `ObjectiveOutput`: its loss, whether the batch held any valid target for it (a loss without one is left out of
@@ -45,6 +45,8 @@ TIME_SAMPLING_ALPHA = 1.5
 TIME_SAMPLING_BETA = 1.0
 TIME_SAMPLING_SCALE = 0.999
 TIME_SAMPLING_OFFSET = 0.001
+# SupCon's temperature for L_words (Khosla et al. use 0.1 for images).
+CONTRAST_TEMPERATURE = 0.1
 
 
 class TargetView(NamedTuple):
@@ -69,6 +71,8 @@ class TrainingPass:
     batch: dict
     observation: Observation
     noised: NoisedActions
+    language: tuple[Tensor, Tensor]  # (B, T, E), (B, T): every sample's instruction tokens, before dropout
+    goal_ids: Tensor | None  # (B,) equal where two instructions name the same goal (paraphrase table)
     context: Tensor  # (B, Q, D) the vision-language tokens the DiT reads
     dit: DiTOutput
     encode_target: Callable[[Frames], TargetView]  # the target g on any frames
@@ -344,3 +348,37 @@ class FutureStateObjective(nn.Module):
         error = (self.predict(step.context, observation.state) - observation.future_state).pow(2).mean(-1)
         loss = (error * valid).sum() / valid.sum().clamp(min=1)
         return ObjectiveOutput(loss, bool(valid.any()))
+
+
+class InstructionContrastObjective(nn.Module):
+    """L_words: supervised contrast between the instructions of a batch, as the FiLM pooling reads them.
+
+    Why: a policy trained on one-word instructions fits the goal-choice binding on every training scene, one
+    trained on sentences on about three quarters of them, and its learned pooling gives vectors that cluster
+    by phrasing about as much as by goal (benchmarks/results/NOTEBOOK.md). This loss pulls the pooled
+    phrasings of one goal together and pushes other goals' apart (Khosla et al.'s SupCon, over the batch),
+    so that FiLM reads the words that name the goal as if they were the whole instruction. Goals come from
+    the paraphrase table: task strings with the same paraphrases name the same goal.
+    """
+
+    name = "words"
+
+    def __init__(self, pool: Callable[[Tensor, Tensor], Tensor]):
+        super().__init__()
+        self.pool = pool  # InstructionFiLM.pool, called, not owned (its weights belong to the encoder)
+
+    def forward(self, step: TrainingPass) -> ObjectiveOutput:
+        pooled = F.normalize(self.pool(*step.language), dim=-1)  # (B, E)
+        goals = step.goal_ids.to(pooled.device)  # (B,)
+        others = ~torch.eye(len(goals), dtype=torch.bool, device=pooled.device)  # (B, B)
+        positive = (goals[:, None] == goals[None, :]) & others  # (B, B)
+        anchors = positive.any(dim=1) & (~positive & others).any(dim=1)  # a positive and a negative
+        if not bool(anchors.any()):
+            return ObjectiveOutput(pooled.sum() * 0.0, False)
+        similarity = (pooled @ pooled.T / CONTRAST_TEMPERATURE).masked_fill(~others, float("-inf"))
+        log_share = similarity.log_softmax(dim=1).masked_fill(~positive, 0.0)  # (B, B)
+        per_anchor = -log_share.sum(dim=1) / positive.sum(dim=1).clamp(min=1)  # (B,)
+        loss = per_anchor[anchors].mean()
+        same = (pooled @ pooled.T)[positive].mean()
+        other = (pooled @ pooled.T)[~positive & others].mean()
+        return ObjectiveOutput(loss, True, {"words_cosine_gap": (same - other).item()})

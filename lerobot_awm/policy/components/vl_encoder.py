@@ -32,12 +32,16 @@ class InstructionFiLM(nn.Module):
         nn.init.zeros_(self.to_scale_shift.weight)
         nn.init.zeros_(self.to_scale_shift.bias)
 
-    def pool(self, language: Tensor, language_mask: Tensor) -> Tensor:
-        """language: (B, T, E) frozen token embeddings; language_mask: (B, T) valid. Returns (B, E)."""
+    def weights(self, language: Tensor, language_mask: Tensor) -> Tensor:
+        """language: (B, T, E) frozen token embeddings; language_mask: (B, T) valid. Returns the pooling's
+        weight of each token (B, T); an instruction without tokens has none."""
         scores = self.keys(language) @ self.query / language.shape[-1] ** 0.5  # (B, T)
         scores = scores.masked_fill(~language_mask, torch.finfo(scores.dtype).min)
-        weights = scores.softmax(dim=-1) * language_mask  # (B, T); an instruction without tokens pools to 0
-        return (weights.unsqueeze(-1) * language).sum(dim=1)
+        return scores.softmax(dim=-1) * language_mask
+
+    def pool(self, language: Tensor, language_mask: Tensor) -> Tensor:
+        """(B, T, E), (B, T) -> (B, E): the tokens weighted by `weights`."""
+        return (self.weights(language, language_mask).unsqueeze(-1) * language).sum(dim=1)
 
     def forward(self, camera_tokens: Tensor, language: Tensor, language_mask: Tensor) -> Tensor:
         """camera_tokens: (B, Nv, D) -> (B, Nv, D) modulated by the instruction."""

@@ -1,0 +1,76 @@
+"""L_words: supervised contrast over the FiLM pooling's instruction vectors; goals from the paraphrases."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from policy_helpers import tiny_config, tiny_policy, training_batch
+
+from lerobot_awm.policy.instruction_augmentation import InstructionAugmenter
+
+BLUE = ["reach the blue goal", "move the hand to the blue marker", "the blue one, please", "touch blue"]
+GREEN = [text.replace("blue", "green") for text in BLUE]
+POLICY_ONLY = dict(global_alignment=False, object_alignment=False)
+
+
+@pytest.fixture
+def paraphrase_file(tmp_path):
+    """Two phrasings of each colour are the dataset's tasks; each maps to all four of its colour's."""
+    table = {text: phrasings for phrasings in (BLUE, GREEN) for text in phrasings[:2]}
+    path = tmp_path / "paraphrases.json"
+    path.write_text(json.dumps(table))
+    return str(path)
+
+
+def contrast_policy(paraphrase_file, **overrides):
+    return tiny_policy(
+        instruction_film=True, instruction_paraphrases=paraphrase_file, instruction_contrast_weight=1.0,
+        **POLICY_ONLY, **overrides,
+    ).train()
+
+
+def test_tasks_with_the_same_paraphrases_name_one_goal_and_unknown_tasks_their_own():
+    augmenter = InstructionAugmenter({BLUE[0]: BLUE, BLUE[1]: BLUE, GREEN[0]: GREEN})
+    ids = augmenter.goal_ids([BLUE[0], BLUE[1], GREEN[0], "open the drawer", "open the drawer", "close it"])
+    assert ids[0] == ids[1] != ids[2]
+    assert ids[3] == ids[4] != ids[5]
+    assert len(set(ids[[0, 2, 3, 5]].tolist())) == 4
+
+
+@pytest.mark.parametrize("missing", [dict(instruction_film=False), dict(instruction_paraphrases=None)])
+def test_the_contrast_without_film_or_paraphrases_is_refused_naming_the_field(paraphrase_file, missing):
+    settings = dict(instruction_film=True, instruction_paraphrases=paraphrase_file) | missing
+    with pytest.raises(ValueError, match="instruction_contrast_weight"):
+        tiny_config(instruction_contrast_weight=1.0, **settings)
+
+
+def test_a_batch_of_one_goal_has_nothing_to_contrast(paraphrase_file):
+    policy = contrast_policy(paraphrase_file)
+    batch = training_batch(policy.config)
+    batch["task"] = [BLUE[0], BLUE[1]] * 2
+    loss, info = policy.forward(batch)
+    assert info["loss_words"] == 0.0 and "words_cosine_gap" not in info
+    assert torch.isfinite(loss)
+
+
+def test_the_contrast_trains_the_pooling_to_tell_the_goals_apart(paraphrase_file):
+    """Only the pooling's keys and query are stepped; FiLM's output layer stays at its zero start, so the
+    action loss sends them no gradient and whatever they learn comes from L_words. The pooled vectors of one
+    colour's phrasings end up nearer each other than the other colour's: the gap between the two mean
+    cosines grows from what the initial (mean) pooling gives."""
+    torch.manual_seed(0)
+    policy = contrast_policy(paraphrase_file, loss_weighting="fixed")
+    batch = training_batch(policy.config, batch_size=8)
+    batch["task"] = [BLUE[0], GREEN[0], BLUE[1], GREEN[1]] * 2
+    film = policy.model.vl_encoder.instruction_film
+    optimizer = torch.optim.AdamW([film.keys.weight, film.query], lr=1e-2)
+    gaps = []
+    for _ in range(30):
+        loss, info = policy.forward(batch)
+        gaps.append(info["words_cosine_gap"])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert sum(gaps[-5:]) / 5 > sum(gaps[:5]) / 5 + 0.1
