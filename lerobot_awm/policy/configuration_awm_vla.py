@@ -88,9 +88,6 @@ class AWMVLAConfig(PreTrainedConfig):
     future_offset: int = 16  # H: how many frames ahead the alignment targets are taken
     object_alignment: bool | None = None  # Object alignment; None = on iff the dataset has object annotations
     object_target_source: str = "state"  # Object targets: "state" (pose + class) or "pixels" (g's box tokens)
-    future_state_weight: float = 0.0  # Weight of L_state, the robot state future_offset frames on regressed
-    # from the vision-language tokens, which see no noised actions: the encoder must say where the named goal
-    # is (added to the weighted losses; 0 = off)
     loss_weighting: str = "mgda_ub"  # "fixed" (the weights below), "mgda" (exact) or "mgda_ub" (shared repr.)
     mgda_normalization: str = "l2"  # MGDA gradient normalisation: "none" (exact guarantee), "l2", "loss(+)"
     global_alignment_weight: float = 0.2  # Weight of the global alignment loss when loss_weighting="fixed"
@@ -175,7 +172,7 @@ class AWMVLAConfig(PreTrainedConfig):
             "at least 2 (one cross-attention and one self-attention block)",
         )
         require(
-            self.num_future_tokens >= (1 if self.aligns_future_tokens else 0),
+            self.num_future_tokens >= (1 if self.uses_future_frames else 0),
             "num_future_tokens",
             "a positive integer with alignment on (0, no future tokens, is allowed for a policy-only model)",
         )
@@ -218,7 +215,6 @@ class AWMVLAConfig(PreTrainedConfig):
         )
         require(self.global_alignment_weight >= 0, "global_alignment_weight", "non-negative")
         require(self.object_alignment_weight >= 0, "object_alignment_weight", "non-negative")
-        require(self.future_state_weight >= 0, "future_state_weight", "non-negative")
         require(0.0 <= self.ema_decay <= 1.0, "ema_decay", "in [0, 1]")
 
     # --- LeRobot hooks -------------------------------------------------------------------------------
@@ -246,14 +242,9 @@ class AWMVLAConfig(PreTrainedConfig):
         return any(block % 2 == 0 for block in range(self.alignment_layer, self.dit_layers))
 
     @property
-    def aligns_future_tokens(self) -> bool:
+    def uses_future_frames(self) -> bool:
         # object_alignment=None may still turn on once the dataset's features are known.
         return self.global_alignment or self.object_alignment is not False
-
-    @property
-    def uses_future_frames(self) -> bool:
-        """Training reads the observation future_offset frames on: for the alignments and for L_state."""
-        return self.aligns_future_tokens or self.future_state_weight > 0
 
     @property
     def uses_alignment_target(self) -> bool:
@@ -286,8 +277,7 @@ class AWMVLAConfig(PreTrainedConfig):
 
     @property
     def observation_delta_indices(self) -> list[int] | None:
-        # The future frame is requested only when an alignment loss or L_state needs it; inference never
-        # reads it.
+        # The future frame is requested only when an alignment loss needs it; inference never reads it.
         return [0, self.future_offset] if self.uses_future_frames else None
 
     @property

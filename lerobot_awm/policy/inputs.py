@@ -36,7 +36,6 @@ class Observation:
     state: Tensor  # (B, S)
     instructions: list[str]  # B strings
     future: Frames | None
-    future_state: Tensor | None = None  # (B, S) the state future_offset frames on, read where future.valid
 
     @property
     def batch_size(self) -> int:
@@ -86,7 +85,6 @@ def read_observation(batch: dict, config: AWMVLAConfig, need_future: bool) -> Ob
             )
     state = batch[OBS_STATE]
     expected_state = config.robot_state_feature.shape[0]
-    future_state = state[:, -1] if state.ndim == 3 and need_future else None
     if state.ndim == 3:
         state = state[:, 0]
     if state.ndim != 2 or state.shape[-1] != expected_state:
@@ -128,9 +126,6 @@ def read_observation(batch: dict, config: AWMVLAConfig, need_future: bool) -> Ob
             pad_key = f"{key}_is_pad"
             if pad_key in batch:
                 future_valid = future_valid & ~batch[pad_key][:, -1].bool()
-    state_pad_key = f"{OBS_STATE}_is_pad"
-    if future_state is not None and state_pad_key in batch:
-        future_valid = future_valid & ~batch[state_pad_key][:, -1].bool()
     future = None
     if need_future:
         # A masked future frame is never read: zeroed, so whatever it holds (LeRobot repeats the episode's
@@ -142,11 +137,8 @@ def read_observation(batch: dict, config: AWMVLAConfig, need_future: bool) -> Ob
             )
             require_finite(key, future_images[key], " (future frame)")
         future = Frames(future_images, future_valid)
-        if future_state is not None:
-            future_state = torch.where(future_valid[:, None], future_state, torch.zeros_like(future_state))
-            require_finite(OBS_STATE, future_state, " (future frame)")
     current = Frames(images, torch.ones_like(future_valid))
-    return Observation(current, state, read_instructions(batch, state.shape[0]), future, future_state)
+    return Observation(current, state, read_instructions(batch, state.shape[0]), future)
 
 
 def read_instructions(batch: dict, batch_size: int) -> list[str]:

@@ -26,7 +26,6 @@ from lerobot_awm.policy.instruction_augmentation import InstructionAugmenter
 from lerobot_awm.policy.loss_weighting import LossWeighting
 from lerobot_awm.policy.objectives import (
     FlowMatchingObjective,
-    FutureStateObjective,
     GlobalAlignmentObjective,
     InstructionContrastObjective,
     ObjectAlignmentObjective,
@@ -123,7 +122,6 @@ class AWMVLAModel(nn.Module):
             if config.object_alignment
             else None
         )
-        self.future_state = FutureStateObjective(config) if config.future_state_weight > 0 else None
         self.instruction_contrast = (
             InstructionContrastObjective(self.vl_encoder.instruction_film.pool)
             if config.instruction_contrast_weight > 0
@@ -241,7 +239,7 @@ class AWMVLAModel(nn.Module):
 
         future_view = self.encode_target(observation.future, language) if cfg.uses_alignment_target else None
         step = TrainingPass(
-            batch, observation, noised, language, goal_ids, context, dit,
+            batch, observation, noised, language, goal_ids, dit,
             lambda frames: self.encode_target(frames, language), future_view,
         )
         objectives = [self.global_alignment, self.object_alignment]
@@ -256,17 +254,13 @@ class AWMVLAModel(nn.Module):
             self.shared_parameters,
             dit.aligned_hidden,
         )
-        # Outside the weighting: MGDA-UB balances gradients at the DiT's middle layer, which these losses,
-        # computed from the encoder's tokens or from the words alone, never reach.
-        auxiliary = (
-            (self.future_state, cfg.future_state_weight),
-            (self.instruction_contrast, cfg.instruction_contrast_weight),
-        )
-        for objective, weight in auxiliary:
-            if objective is not None:
-                outputs[objective.name] = objective(step)
-                losses[objective.name] = outputs[objective.name].loss
-                loss = loss + weight * losses[objective.name]
+        if self.instruction_contrast is not None:
+            # Outside the weighting: MGDA-UB balances gradients at the DiT's middle layer, which L_words,
+            # computed from the words alone, never reaches.
+            name = self.instruction_contrast.name
+            outputs[name] = self.instruction_contrast(step)
+            losses[name] = outputs[name].loss
+            loss = loss + cfg.instruction_contrast_weight * losses[name]
         info: dict[str, float] = {}
         for out in outputs.values():
             info.update(out.info)

@@ -1,5 +1,5 @@
-"""The training objectives of AWM-VLA (the paper's three, and the optional L_state and L_words), each a small
-module with the same face.
+"""The training objectives of AWM-VLA (the paper's three and the optional L_words), each a small module with
+the same face.
 
 Every objective reads one `TrainingPass` (what the shared network computed for a batch) and returns an
 `ObjectiveOutput`: its loss, whether the batch held any valid target for it (a loss without one is left out of
@@ -73,7 +73,6 @@ class TrainingPass:
     noised: NoisedActions
     language: tuple[Tensor, Tensor]  # (B, T, E), (B, T): every sample's instruction tokens, before dropout
     goal_ids: Tensor | None  # (B,) equal where two instructions name the same goal (paraphrase table)
-    context: Tensor  # (B, Q, D) the vision-language tokens the DiT reads
     dit: DiTOutput
     encode_target: Callable[[Frames], TargetView]  # the target g on any frames
     future_view: TargetView | None  # its view of the future frame, when an objective needs g
@@ -308,46 +307,6 @@ class ObjectAlignmentObjective(nn.Module):
             seen_count = seen_count + seen.float()
         seen_count = torch.as_tensor(seen_count)  # (B, K)
         return total / seen_count.clamp(min=1.0).unsqueeze(-1), seen_count > 0
-
-
-class FutureStateObjective(nn.Module):
-    """L_state: the normalised robot state `future_offset` frames on, regressed from the vision-language
-    tokens and today's state.
-
-    Why: in a goal-choice scene the flow-matching loss can fit the two goals as two modes of its noise, and
-    the future tokens sit beside the noised actions, which give the goal away; neither has to read the words.
-    A deterministic regression from the encoder's tokens, which see the frame and the words but no action,
-    pays for the two goals' spread unless those tokens say which goal was named. The head predicts the
-    change, so that an untrained one predicts no motion.
-    """
-
-    name = "state"
-
-    def __init__(self, config: AWMVLAConfig):
-        super().__init__()
-        dim, state_dim = config.hidden_dim, config.robot_state_feature.shape[0]
-        self.head = nn.Sequential(
-            nn.Linear(dim + state_dim, dim), nn.GELU(approximate="tanh"), nn.Linear(dim, state_dim)
-        )
-        nn.init.zeros_(self.head[-1].weight)
-        nn.init.zeros_(self.head[-1].bias)
-
-    def predict(self, context: Tensor, state: Tensor) -> Tensor:
-        """context: (B, Q, D) vision-language tokens; state: (B, S) -> the state H frames on (B, S)."""
-        return state + self.head(torch.cat([context.mean(dim=1), state], dim=-1))
-
-    def forward(self, step: TrainingPass) -> ObjectiveOutput:
-        observation = step.observation
-        if observation.future_state is None:
-            raise ValueError(
-                "awm_vla: future_state_weight > 0 needs `observation.state` now and future_offset steps "
-                "ahead, shape (B, 2, state_dim); train through lerobot-train (it requests "
-                "observation_delta_indices)."
-            )
-        valid = observation.future.valid  # (B,)
-        error = (self.predict(step.context, observation.state) - observation.future_state).pow(2).mean(-1)
-        loss = (error * valid).sum() / valid.sum().clamp(min=1)
-        return ObjectiveOutput(loss, bool(valid.any()))
 
 
 class InstructionContrastObjective(nn.Module):

@@ -77,8 +77,7 @@ def diagnose(
     cfg = policy.config
     if cfg.num_future_tokens == 0:
         raise ValueError(f"{policy_path}: num_future_tokens = 0; there are no future tokens to diagnose.")
-    # False: policy-only, whose future tokens only the token probe reads
-    world_model = cfg.aligns_future_tokens
+    world_model = cfg.uses_future_frames  # False: policy-only, whose future tokens only the token probe reads
     loader = sample_frames(cfg, dataset_root, frames, batch_size, seed, objects_offset=cfg.future_offset)
 
     align, align_shuffled, align_current, spreads, obj, obj_shuffled = [], [], [], [], [], []
