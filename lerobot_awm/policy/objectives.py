@@ -334,10 +334,10 @@ class InstructionContrastObjective(nn.Module):
         anchors = positive.any(dim=1) & (~positive & others).any(dim=1)  # a positive and a negative
         if not bool(anchors.any()):
             return ObjectiveOutput(pooled.sum() * 0.0, False)
-        similarity = (pooled @ pooled.T / CONTRAST_TEMPERATURE).masked_fill(~others, float("-inf"))
+        cosine = pooled @ pooled.T  # (B, B)
+        similarity = (cosine / CONTRAST_TEMPERATURE).masked_fill(~others, float("-inf"))
         log_share = similarity.log_softmax(dim=1).masked_fill(~positive, 0.0)  # (B, B)
         per_anchor = -log_share.sum(dim=1) / positive.sum(dim=1).clamp(min=1)  # (B,)
         loss = per_anchor[anchors].mean()
-        same = (pooled @ pooled.T)[positive].mean()
-        other = (pooled @ pooled.T)[~positive & others].mean()
-        return ObjectiveOutput(loss, True, {"words_cosine_gap": (same - other).item()})
+        gap = cosine[positive].mean() - cosine[~positive & others].mean()
+        return ObjectiveOutput(loss, True, {"words_cosine_gap": gap.item()})
