@@ -21,9 +21,10 @@ def test_film_is_the_identity_at_initialisation_and_pools_the_mean_of_the_valid_
     torch.testing.assert_close(film.pool(language, mask), expected)
 
 
-def test_a_trained_film_makes_the_camera_tokens_depend_on_the_words_and_never_on_padding():
+@pytest.mark.parametrize("context_layers", [0, 1])
+def test_a_trained_film_makes_the_camera_tokens_depend_on_the_words_and_never_on_padding(context_layers):
     torch.manual_seed(0)
-    film = InstructionFiLM(language_dim=6, dim=4)
+    film = InstructionFiLM(language_dim=6, dim=4, context_layers=context_layers, num_heads=2)
     with torch.no_grad():
         film.to_scale_shift.weight.normal_()
         film.query.normal_()
@@ -54,6 +55,41 @@ def test_the_policy_trains_the_film_from_the_action_loss():
     policy.forward(training_batch(policy.config, seed=1))[0].backward()
     film = policy.model.vl_encoder.instruction_film
     assert film.to_scale_shift.weight.grad.abs().sum() > 0
+
+
+def test_film_context_layers_keep_an_instruction_without_words_finite_and_unread():
+    """Instruction dropout masks every token of a sample; attention over no keys would give NaN."""
+    torch.manual_seed(0)
+    film = InstructionFiLM(language_dim=6, dim=4, context_layers=1, num_heads=2)
+    language = torch.randn(2, 3, 6)  # (B, T, E)
+    mask = torch.tensor([[False, False, False], [True, True, False]])
+    pooled = film.pool(language, mask)  # (B, E)
+    assert torch.isfinite(pooled).all()
+    assert torch.equal(pooled[0], torch.zeros(6))
+    assert not torch.allclose(pooled[1], language[1, :2].mean(0))  # the layer changed what is pooled
+
+
+def test_the_policy_trains_through_film_context_layers_with_dropped_instructions():
+    """Two steps: the first moves the adaLN gates, the second FiLM's zero output layer, and only then does
+    the action loss reach the layers before the pooling."""
+    policy = trained_one_step(
+        instruction_film=True, instruction_film_layers=1, instruction_dropout=0.5
+    ).train()
+    optimizer = torch.optim.SGD(policy.get_optim_params(), lr=0.5)
+    policy.forward(training_batch(policy.config, seed=1))[0].backward()
+    optimizer.step()
+    optimizer.zero_grad(set_to_none=True)
+    loss, _ = policy.forward(training_batch(policy.config, seed=2))
+    loss.backward()
+    gradients = [p.grad for p in policy.model.vl_encoder.instruction_film.context.parameters()]
+    assert torch.isfinite(loss)
+    assert all(g is not None and torch.isfinite(g).all() for g in gradients)
+    assert any(g.abs().sum() > 0 for g in gradients)
+
+
+def test_film_context_layers_without_film_are_refused_naming_the_field():
+    with pytest.raises(ValueError, match="instruction_film_layers"):
+        tiny_config(instruction_film_layers=1)
 
 
 def test_without_the_option_the_encoder_has_no_film():

@@ -59,6 +59,8 @@ class AWMVLAConfig(PreTrainedConfig):
     # samples get one of their instruction's paraphrases instead (None: no augmentation)
     instruction_film: bool = False  # Scale and shift the camera tokens by the instruction (FiLM of a learned
     # query's attention over its words) before the fuser, so that the words can select what the eyes report
+    instruction_film_layers: int = 0  # Trainable self-attention layers over the frozen instruction tokens
+    # before FiLM's pooling reads them, so that a negated colour ("not the green one") counts against its goal
     instruction_contrast_weight: float = 0.0  # Weight of L_words, a supervised contrast that pulls the FiLM
     # pooling's vectors of one goal's phrasings together and pushes other goals' apart (goals: the task
     # strings sharing paraphrases); needs instruction_film and instruction_paraphrases; 0 = off
@@ -128,6 +130,11 @@ class AWMVLAConfig(PreTrainedConfig):
         require(0.0 <= self.instruction_dropout < 1.0, "instruction_dropout", "in [0, 1)")
         require(self.guidance_scale >= 0.0, "guidance_scale", "at least 0")
         require(self.instruction_contrast_weight >= 0, "instruction_contrast_weight", "non-negative")
+        require(
+            self.instruction_film_layers == 0 or (self.instruction_film and self.instruction_film_layers > 0),
+            "instruction_film_layers",
+            "0, or a non-negative count with instruction_film=true (the layers feed FiLM's pooling)",
+        )
         require(
             self.instruction_contrast_weight == 0
             or (self.instruction_film and bool(self.instruction_paraphrases)),

@@ -98,6 +98,7 @@ class AWMVLAModel(nn.Module):
             qformer_layers=config.qformer_layers,
             num_queries=config.num_vl_queries,
             instruction_film=config.instruction_film,
+            instruction_film_layers=config.instruction_film_layers,
             **width,
         )
         self.action_head = FlowMatchingDiT(

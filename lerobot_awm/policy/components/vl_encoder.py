@@ -24,24 +24,48 @@ class InstructionFiLM(nn.Module):
     output layer starts at zero: the module is the identity until training moves it.
     """
 
-    def __init__(self, language_dim: int, dim: int):
+    def __init__(self, language_dim: int, dim: int, *, context_layers: int = 0, num_heads: int = 4,
+                 mlp_ratio: float = 4.0, dropout: float = 0.0):
         super().__init__()
+        if context_layers and language_dim % num_heads:
+            raise ValueError(
+                f"awm_vla config: `instruction_film_layers` = {context_layers} needs the language model's "
+                f"width ({language_dim}) divisible by `num_heads` = {num_heads}"
+            )
+        # Why trainable layers over a frozen encoder's tokens: one query scores each token on its own, so in
+        # "the blue marker, not the green one" both colours draw weight and the pooled vector lands between
+        # the goals; a layer that sees the whole sentence can mark the negated colour as such.
+        self.context = nn.ModuleList(
+            SelfAttentionBlock(language_dim, num_heads, mlp_ratio, dropout) for _ in range(context_layers)
+        )
         self.keys = nn.Linear(language_dim, language_dim, bias=False)
         self.query = nn.Parameter(torch.zeros(language_dim))
         self.to_scale_shift = nn.Linear(language_dim, 2 * dim)
         nn.init.zeros_(self.to_scale_shift.weight)
         nn.init.zeros_(self.to_scale_shift.bias)
 
-    def weights(self, language: Tensor, language_mask: Tensor) -> Tensor:
-        """language: (B, T, E) frozen token embeddings; language_mask: (B, T) valid. Returns the pooling's
-        weight of each token (B, T); an instruction without tokens has none."""
-        scores = self.keys(language) @ self.query / language.shape[-1] ** 0.5  # (B, T)
+    def _contextual(self, language: Tensor, language_mask: Tensor) -> Tensor:
+        """(B, T, E) -> (B, T, E) through the context layers. An instruction without tokens (instruction
+        dropout) attends to its padding, which keeps it finite; `weights` gives those tokens no weight."""
+        padding = ~language_mask & language_mask.any(dim=1, keepdim=True)  # (B, T)
+        for layer in self.context:
+            language = layer(language, key_padding_mask=padding)
+        return language
+
+    def _weights(self, contextual: Tensor, language_mask: Tensor) -> Tensor:
+        scores = self.keys(contextual) @ self.query / contextual.shape[-1] ** 0.5  # (B, T)
         scores = scores.masked_fill(~language_mask, torch.finfo(scores.dtype).min)
         return scores.softmax(dim=-1) * language_mask
 
+    def weights(self, language: Tensor, language_mask: Tensor) -> Tensor:
+        """language: (B, T, E) frozen token embeddings; language_mask: (B, T) valid. Returns the pooling's
+        weight of each token (B, T); an instruction without tokens has none."""
+        return self._weights(self._contextual(language, language_mask), language_mask)
+
     def pool(self, language: Tensor, language_mask: Tensor) -> Tensor:
-        """(B, T, E), (B, T) -> (B, E): the tokens weighted by `weights`."""
-        return (self.weights(language, language_mask).unsqueeze(-1) * language).sum(dim=1)
+        """(B, T, E), (B, T) -> (B, E): the (contextual) tokens weighted by `weights`."""
+        contextual = self._contextual(language, language_mask)  # (B, T, E)
+        return (self._weights(contextual, language_mask).unsqueeze(-1) * contextual).sum(dim=1)
 
     def forward(self, camera_tokens: Tensor, language: Tensor, language_mask: Tensor) -> Tensor:
         """camera_tokens: (B, Nv, D) -> (B, Nv, D) modulated by the instruction."""
@@ -52,10 +76,13 @@ class InstructionFiLM(nn.Module):
 class VisionLanguageEncoder(nn.Module):
     def __init__(self, camera_encoder: MultiCameraEncoder, *, language_dim: int, dim: int, num_heads: int,
                  mlp_ratio: float, dropout: float, fuser_layers: int, qformer_layers: int, num_queries: int,
-                 instruction_film: bool):
+                 instruction_film: bool, instruction_film_layers: int):
         super().__init__()
         self.cameras = camera_encoder
-        self.instruction_film = InstructionFiLM(language_dim, dim) if instruction_film else None
+        self.instruction_film = InstructionFiLM(
+            language_dim, dim, context_layers=instruction_film_layers, num_heads=num_heads,
+            mlp_ratio=mlp_ratio, dropout=dropout,
+        ) if instruction_film else None
         self.language_proj = nn.Sequential(
             nn.Linear(language_dim, dim), nn.GELU(approximate="tanh"), nn.Linear(dim, dim)
         )
