@@ -12,7 +12,8 @@ policy sees the phrasing in this embedding far more than the goal.
 
 With `--policy` (a checkpoint trained with `instruction_film=true`), also prints the weight its learned
 pooling gives each word piece of the first task's phrasings, and the same three cosines for that pooling
-instead of the mean: whether training taught the pooling to read the colour.
+instead of the mean: whether training taught the pooling to read the colour; and each phrasing's margin
+(as `python -m lerobot_awm.tools.instruction_pooling` scores it) against the paraphrase table's two colours.
 """
 
 from __future__ import annotations
@@ -23,9 +24,11 @@ import re
 import torch
 
 from lerobot_awm import AWMVLAPolicy
+from lerobot_awm.envs.metaworld.paraphrases import paraphrase_table
 from lerobot_awm.envs.metaworld.tasks import TASKS
 from lerobot_awm.policy.components.language import InstructionEmbedder, pool_instruction
 from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
+from lerobot_awm.tools.instruction_pooling import margins
 
 
 def pooled(
@@ -92,6 +95,14 @@ def main() -> None:
         print_pooling_weights(embedder, film, list(phrasings[0]))
         print("cosine of the embeddings it pools:")
         print_cosines(pooled(embedder, list(phrasings[0]), film), pooled(embedder, list(phrasings[1]), film))
+        table = paraphrase_table(names)
+        goal_sentences = [table[TASKS[name].train_instructions[0]] for name in names]
+        print("margin of each phrasing: cosine to its colour's mean pooled paraphrase minus the other's "
+              "(2 at best, 0 undecided):")
+        per_phrasing = margins(embedder, film, goal_sentences, [list(p) for p in phrasings])
+        for sentences, per_goal in zip(phrasings, per_phrasing, strict=True):
+            for sentence, margin in zip(sentences, per_goal, strict=True):
+                print(f"  {margin:5.2f}  {sentence}")
 
 
 if __name__ == "__main__":

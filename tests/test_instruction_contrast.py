@@ -2,23 +2,18 @@
 
 from __future__ import annotations
 
-import functools
 import json
 import random
-from types import SimpleNamespace
 
 import pytest
 import torch
-import torch.nn.functional as F  # noqa: N812
 from policy_helpers import tiny_config, tiny_policy, training_batch
-from torch import Tensor
 
-from lerobot_awm.envs.metaworld.paraphrases import paraphrases
+from lerobot_awm.envs.metaworld.paraphrases import paraphrase_table
 from lerobot_awm.envs.metaworld.tasks import TASKS
 from lerobot_awm.policy.components.language import InstructionEmbedder
-from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
 from lerobot_awm.policy.instruction_augmentation import InstructionAugmenter
-from lerobot_awm.policy.objectives import InstructionContrastObjective
+from lerobot_awm.tools.instruction_pooling import fit_pooling, margins
 
 BLUE = ["reach the blue goal", "move the hand to the blue marker", "the blue one, please", "touch blue"]
 GREEN = [text.replace("blue", "green") for text in BLUE]
@@ -87,45 +82,24 @@ def test_the_contrast_trains_the_pooling_to_tell_the_goals_apart(paraphrase_file
     assert sum(gaps[-5:]) / 5 > sum(gaps[:5]) / 5 + 0.1
 
 
-@functools.cache
-def generated_paraphrases() -> tuple[InstructionEmbedder, Tensor, Tensor, Tensor]:
-    """200 generated paraphrases per colour of the reach-table pair, embedded once for both poolings:
-    the embedder, tokens (400, T, E), mask (400, T) and goal ids (400,)."""
-    rng = random.Random(0)
-    texts = [text for task in REACH_TABLE for text in rng.sample(paraphrases(task), 200)]
-    embedder = InstructionEmbedder(None)
-    tokens, mask = embedder(texts, torch.device("cpu"))
-    return embedder, tokens, mask, torch.arange(2).repeat_interleave(200)
-
-
 def held_out_margins(context_layers: int) -> dict[str, float]:
-    """L_words alone trains a FiLM pooling (keys, query and context layers) on the generated paraphrases,
-    100 steps at batch 32; for each held-out phrasing, the cosine to its own colour's mean pooled paraphrase
-    minus that to the other colour's (2 at best, 0 undecided)."""
-    torch.manual_seed(0)
-    embedder, tokens, mask, goals = generated_paraphrases()
-    film = InstructionFiLM(embedder.embed_dim, 8, context_layers=context_layers)
-    objective = InstructionContrastObjective(film.pool)
-    optimizer = torch.optim.AdamW(
-        [p for name, p in film.named_parameters() if not name.startswith("to_scale_shift")], lr=1e-3
+    """L_words alone fits a FiLM pooling to 150 generated paraphrases per colour of the reach-table pair in
+    150 steps; each held-out phrasing's margin (`tools.instruction_pooling`: 2 at best, 0 undecided)."""
+    full = paraphrase_table(list(REACH_TABLE))
+    table = {phrasing: random.Random(0).sample(options, 150) for phrasing, options in full.items()}
+    phrasings = [list(TASKS[task].train_instructions) for task in REACH_TABLE]
+    embedder = InstructionEmbedder(None)
+    film = fit_pooling(
+        embedder, InstructionAugmenter(table), [p for per_task in phrasings for p in per_task],
+        context_layers=context_layers, steps=150, seed=0, learning_rate=1e-3,
     )
-    for _ in range(100):
-        picked = torch.randint(len(goals), (32,))
-        step = SimpleNamespace(language=(tokens[picked], mask[picked]), goal_ids=goals[picked])
-        loss = objective(step).loss
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    with torch.no_grad():
-        pooled = F.normalize(film.pool(tokens, mask), dim=-1)  # (400, E)
-        centres = F.normalize(torch.stack([pooled[goals == g].mean(0) for g in (0, 1)]), dim=-1)  # (2, E)
-        margins = {}
-        for goal, task in enumerate(REACH_TABLE):
-            held_out = list(TASKS[task].instructions("heldout"))
-            vectors = F.normalize(film.pool(*embedder(held_out, torch.device("cpu"))), dim=-1)
-            cosines = vectors @ centres.T  # (n, 2)
-            margins |= dict(zip(held_out, (cosines[:, goal] - cosines[:, 1 - goal]).tolist(), strict=True))
-    return margins
+    held_out = [list(TASKS[task].instructions("heldout")) for task in REACH_TABLE]
+    per_goal = margins(embedder, film, [table[per_task[0]] for per_task in phrasings], held_out)
+    return {
+        sentence: margin
+        for sentences, per_sentence in zip(held_out, per_goal, strict=True)
+        for sentence, margin in zip(sentences, per_sentence, strict=True)
+    }
 
 
 def test_a_context_layer_lets_a_negated_colour_count_against_its_goal():
