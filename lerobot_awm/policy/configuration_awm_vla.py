@@ -133,7 +133,7 @@ class AWMVLAConfig(PreTrainedConfig):
         require(
             self.instruction_film_layers == 0 or (self.instruction_film and self.instruction_film_layers > 0),
             "instruction_film_layers",
-            "0, or a non-negative count with instruction_film=true (the layers feed FiLM's pooling)",
+            "0, or a positive count with instruction_film=true (the layers feed FiLM's pooling)",
         )
         require(
             self.instruction_contrast_weight == 0

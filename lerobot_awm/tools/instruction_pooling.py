@@ -97,16 +97,12 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"--tasks: expected two goal-choice tasks, got {args.tasks!r}")
     table = paraphrase_table(names)
     fitted = {task: [s for s in options if args.choose_on not in s] for task, options in table.items()}
-    chosen_on = [
-        sorted({s for phrasing in TASKS[name].train_instructions for s in table[phrasing]} - set(
-            s for phrasing in TASKS[name].train_instructions for s in fitted[phrasing]))
-        for name in names
-    ]
+    # Every phrasing of one task maps to the same paraphrases, so its first phrasing's entry is the task's.
+    first_phrasings = [TASKS[name].train_instructions[0] for name in names]
+    goal_sentences = [fitted[phrasing] for phrasing in first_phrasings]
+    chosen_on = [[s for s in table[phrasing] if args.choose_on in s] for phrasing in first_phrasings]
     if not all(chosen_on):
         raise SystemExit(f"--choose-on: no paraphrase of {names} contains {args.choose_on!r}")
-    goal_sentences = [
-        sorted({s for phrasing in TASKS[name].train_instructions for s in fitted[phrasing]}) for name in names
-    ]
     held_out = [list(TASKS[name].instructions("heldout")) for name in names]
     instructions = [phrasing for name in names for phrasing in TASKS[name].train_instructions]
     embedder = InstructionEmbedder(None)
