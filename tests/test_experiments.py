@@ -175,6 +175,11 @@ def runner(tmp_path: Path, execute, **changes) -> ExperimentRunner:
             {"datasets": [{"suite_spec": "metaworld:reach", "episodes_per_task": 1, "dart_noise": -0.1}]},
             "datasets[0].dart_noise",
         ),
+        (
+            {"datasets": [{"suite_spec": "metaworld:reach", "episodes_per_task": 1,
+                           "frames_after_success": 1.5}]},  # fmt: skip
+            "datasets[0].frames_after_success",
+        ),
         ({"rows": [{"name": "a", "policy": "act", "trained_as": "b"}]}, "rows[0].trained_as"),
         (
             {"rows": [{"name": "a", "policy": "act"}, {"name": "b", "policy": "act", "trained_as": "a",
@@ -407,19 +412,26 @@ def test_a_dataset_with_cameras_records_and_evaluates_them_and_keeps_its_own_cel
     assert "## metaworld:reach, 2 episodes per task, 32 px, cameras front,top, 2 steps" in markdown(results)
 
 
-def test_a_dart_dataset_records_noisy_episodes_with_the_experts_labels_and_keeps_its_own_cells(tmp_path):
+def test_recording_options_reach_the_recorder_and_keep_their_own_cells(tmp_path):
     dart = {"suite_spec": "metaworld:reach", "episodes_per_task": 2, "render_size": 32, "dart_noise": 0.3}
+    after = {"suite_spec": "metaworld:reach", "episodes_per_task": 2, "render_size": 32,
+             "frames_after_success": 8}  # fmt: skip
     fake = FakeCLIs()
-    runner(tmp_path, fake, datasets=[*SPEC["datasets"], dart], seeds=[0], budgets=[2]).run(["awm"])
+    runner(tmp_path, fake, datasets=[*SPEC["datasets"], dart, after], seeds=[0], budgets=[2]).run(["awm"])
     recordings = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.envs.recording"]]
     noise = [c[c.index("--action-noise") + 1 :][:3] if "--action-noise" in c else None for c in recordings]
-    assert noise == [None, ["0.3", "--action-labels", "expert"]]
+    assert noise == [None, ["0.3", "--action-labels", "expert"], None]
+    extra = [c[c.index(flag) + 1] if (flag := "--frames-after-success") in c else None for c in recordings]
+    assert extra == [None, None, "8"]
     results = json.loads((tmp_path / "results" / "tiny.json").read_text())
     assert {c["dataset"] for c in results["cells"].values()} == {
         "metaworld:reach,push|2|32px",
         "metaworld:reach|2|32px|dart0.3",
+        "metaworld:reach|2|32px|after8",
     }
-    assert "## metaworld:reach, 2 episodes per task, 32 px, DART noise 0.3, 2 steps" in markdown(results)
+    report = markdown(results)
+    assert "## metaworld:reach, 2 episodes per task, 32 px, DART noise 0.3, 2 steps" in report
+    assert "## metaworld:reach, 2 episodes per task, 32 px, 8 frames after success, 2 steps" in report
 
 
 def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):

@@ -56,10 +56,13 @@ class Dataset:
     # Std of Gaussian noise on the expert's executed actions, each frame labelled with the expert's own action
     # (DART): the data show recoveries from states the noiseless expert never visits. 0: no noise.
     dart_noise: float = 0.0
+    # Frames the expert keeps acting after its first success, so that the demonstrations lead into the goal
+    # rather than stopping at the rim of its success region. 0: episodes end at success, as lerobot-eval's.
+    frames_after_success: int = 0
 
     def to_json(self) -> dict:
-        """The dataset as written in results files; `cameras` and `dart_noise` only when set, so that results
-        recorded before the fields existed still match their definition."""
+        """The dataset as written in results files; the optional fields only when set, so that results
+        recorded before they existed still match their definition."""
         out = {
             "suite_spec": self.suite_spec,
             "episodes_per_task": self.episodes_per_task,
@@ -69,20 +72,24 @@ class Dataset:
             out["cameras"] = self.cameras
         if self.dart_noise:
             out["dart_noise"] = self.dart_noise
+        if self.frames_after_success:
+            out["frames_after_success"] = self.frames_after_success
         return out
 
     @property
     def key(self) -> str:
         cameras = f"|{self.cameras}" if self.cameras else ""
         dart = f"|dart{self.dart_noise:g}" if self.dart_noise else ""
-        return f"{self.suite_spec}|{self.episodes_per_task}|{self.render_size}px{cameras}{dart}"
+        after = f"|after{self.frames_after_success}" if self.frames_after_success else ""
+        return f"{self.suite_spec}|{self.episodes_per_task}|{self.render_size}px{cameras}{dart}{after}"
 
     @property
     def title(self) -> str:
         """How tables name it."""
         cameras = f", cameras {self.cameras}" if self.cameras else ""
         dart = f", DART noise {self.dart_noise:g}" if self.dart_noise else ""
-        size = f"{self.render_size} px{cameras}{dart}"
+        after = f", {self.frames_after_success} frames after success" if self.frames_after_success else ""
+        size = f"{self.render_size} px{cameras}{dart}{after}"
         return f"{self.suite_spec}, {self.episodes_per_task} episodes per task, {size}"
 
 
@@ -247,6 +254,14 @@ def load_experiment(path: str | Path) -> Experiment:
             f"datasets[{i}].dart_noise",
             "a finite std >= 0",
             dataset.dart_noise,
+        )
+        _require(
+            isinstance(dataset.frames_after_success, int)
+            and not isinstance(dataset.frames_after_success, bool)
+            and dataset.frames_after_success >= 0,
+            f"datasets[{i}].frames_after_success",
+            "an integer >= 0",
+            dataset.frames_after_success,
         )
         datasets.append(dataset)
 
