@@ -23,7 +23,7 @@ from lerobot_awm.envs.metaworld.tasks import TASKS
 from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.experiments.__main__ import main as experiments_main
 from lerobot_awm.experiments.commands import ENV_TYPES, cli_environment, data_path
-from lerobot_awm.experiments.comparison import comparison, pooled
+from lerobot_awm.experiments.comparison import against, comparison, pooled
 from lerobot_awm.experiments.goal_choice import instruction_pairs
 from lerobot_awm.experiments.options import option_errors
 from lerobot_awm.experiments.report import markdown, success_matrices, summary
@@ -755,6 +755,35 @@ def test_compare_pools_more_seeds_run_later_as_their_own_experiment(tmp_path, ca
     other_scenes = {**results[1], "experiment": {**results[1]["experiment"], "eval_episodes": 6}}
     with pytest.raises(ValueError, match="has eval_episodes=6, expected 5"):
         pooled([results[0], other_scenes])
+
+
+def test_compare_against_pairs_a_row_on_a_dataset_recorded_another_way(tmp_path, capsys):
+    plain, longer = tmp_path / "plain", tmp_path / "longer"
+    plain.mkdir(), longer.mkdir()
+    runner(plain, FakeCLIs()).run(["awm"])
+    after = [{**SPEC["datasets"][0], "frames_after_success": 8}]
+    runner(longer, FakeCLIs(), datasets=after, name="tiny_after").run(["awm"])
+    plain_path, longer_path = plain / "results" / "tiny.json", longer / "results" / "tiny.json"
+    results, other = (json.loads(path.read_text()) for path in (longer_path, plain_path))
+    merged, name = against(results, other, "awm")
+    assert name == "awm@tiny"
+    key = "metaworld:reach,push|2|32px|after8"
+    ours, theirs = success_matrices(merged)[("awm", key, 4)], success_matrices(merged)[(name, key, 4)]
+    plain_awm = success_matrices(other)[("awm", "metaworld:reach,push|2|32px", 4)]
+    np.testing.assert_array_equal(theirs["all"], plain_awm["all"])
+    difference = paired_difference(ours["all"], theirs["all"])
+    experiments_main(["compare", str(longer_path), "awm", "awm", "--against", str(plain_path)])
+    assert f"awm - awm@tiny: {100 * difference['mean']:+.1f} points" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="has no row 'diffusion'"):
+        against(results, other, "diffusion")
+    with pytest.raises(ValueError, match="has no cells of row 'act'"):
+        against(results, other, "act")
+    with pytest.raises(ValueError, match="has seeds=\\[0\\], expected"):
+        against(results, {**other, "experiment": {**other["experiment"], "seeds": [0]}}, "awm")
+    elsewhere = [{**SPEC["datasets"][0], "render_size": 64}]
+    other_images = {**other, "experiment": {**other["experiment"], "datasets": elsewhere}}
+    with pytest.raises(ValueError, match="has no cells of row 'awm' on a dataset recorded from the same"):
+        against(results, other_images, "awm")
 
 
 def test_readme_blocks_are_regenerated_from_the_results_file(tmp_path):

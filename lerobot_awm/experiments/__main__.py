@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from lerobot_awm.experiments.chart import chart
-from lerobot_awm.experiments.comparison import comparison, pooled
+from lerobot_awm.experiments.comparison import against, comparison, pooled
 from lerobot_awm.experiments.readme import readme_section
 from lerobot_awm.experiments.report import markdown
 from lerobot_awm.experiments.runner import ExperimentRunner
@@ -78,6 +78,14 @@ def main(argv: list[str] | None = None) -> None:
         help="another results file of the same protocol on other training seeds, pooled with the first "
         "(repeatable)",
     )
+    compare.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        metavar="RESULTS",
+        help="read the second row from this results file: the same protocol and seeds on a dataset "
+        "recorded from the same scenes in another way (DART noise, frames after success)",
+    )
     readme = commands.add_parser("readme", help="regenerate a README's results blocks from results files")
     readme.add_argument("document", type=Path, help="e.g. README.md, with <!-- results: NAME --> blocks")
     readme.add_argument("results", type=Path, nargs="+")
@@ -101,7 +109,10 @@ def main(argv: list[str] | None = None) -> None:
         print(results_path.with_suffix(".md").read_text())
     elif args.command == "compare":
         results = pooled([json.loads(path.read_text()) for path in (args.results, *args.pool)])
-        print(comparison(results, args.first, args.second))
+        second = args.second
+        if args.against is not None:
+            results, second = against(results, json.loads(args.against.read_text()), second)
+        print(comparison(results, args.first, second))
     elif args.command == "readme":
         document = args.document.read_text()
         for path in args.results:

@@ -4,9 +4,13 @@ protocol's results on other training seeds: the pairs the table's "Δ vs the fir
 from __future__ import annotations
 
 from lerobot_awm.experiments.report import success_matrices
+from lerobot_awm.experiments.spec import Dataset
 from lerobot_awm.experiments.stats import METHOD, interval, paired_difference
 
 POOLED_PROTOCOL = ("datasets", "budgets", "batch_size", "eval_episodes", "scenes", "instruction_split")
+# What the datasets of `against` must share: their scenes, episodes and images; they may differ in how the
+# expert's episodes were recorded (DART noise, frames after success).
+RECORDED_ALIKE = ("suite_spec", "episodes_per_task", "render_size", "cameras")
 
 
 def pooled(results: list[dict]) -> dict:
@@ -43,6 +47,41 @@ def pooled(results: list[dict]) -> dict:
         "experiment": {**first["experiment"], "name": names, "seeds": seeds, "rows": list(rows.values())},
         "cells": {key: cell for key, cell in cells.items() if cell["row"] in rows},
     }
+
+
+def against(results: dict, other: dict, row: str) -> tuple[dict, str]:
+    """`results` with `other`'s row `row` added under the name `row@<other's experiment>`: the same
+    protocol and training seeds on datasets recorded from the same scenes in another way, so that
+    `comparison` pairs the two recordings' rows cell by cell. -> (merged results, the added row's name)."""
+    mine, theirs = results["experiment"], other["experiment"]
+    for field in ("seeds", *POOLED_PROTOCOL[1:]):
+        if theirs.get(field) != mine.get(field):
+            raise ValueError(
+                f"against: {theirs['name']!r} has {field}={theirs.get(field)!r}, expected "
+                f"{mine.get(field)!r} as in {mine['name']!r}"
+            )
+    if other["scene_seeds"] != results["scene_seeds"]:
+        raise ValueError(f"against: {theirs['name']!r} was evaluated on other scene seeds")
+    if row not in {r["name"] for r in theirs["rows"]}:
+        raise ValueError(f"against: {theirs['name']!r} has no row {row!r}")
+
+    def alike(dataset: dict) -> tuple:
+        return tuple(Dataset(**dataset).to_json().get(field) for field in RECORDED_ALIKE)
+
+    own_keys = {alike(d): Dataset(**d).key for d in mine["datasets"]}
+    key_for = {Dataset(**d).key: own_keys.get(alike(d)) for d in theirs["datasets"]}
+    name = f"{row}@{theirs['name']}"
+    added = {
+        f"{name}|{key}": {**cell, "row": name, "dataset": key_for[cell["dataset"]]}
+        for key, cell in other["cells"].items()
+        if cell["row"] == row and key_for.get(cell["dataset"]) is not None
+    }
+    if not added:
+        raise ValueError(
+            f"against: {theirs['name']!r} has no cells of row {row!r} on a dataset recorded from the same "
+            f"scenes as one of {mine['name']!r} (alike in {', '.join(RECORDED_ALIKE)})"
+        )
+    return {**results, "cells": {**results["cells"], **added}}, name
 
 
 def comparison(results: dict, first: str, second: str) -> str:
