@@ -176,8 +176,12 @@ def runner(tmp_path: Path, execute, **changes) -> ExperimentRunner:
             "datasets[0].dart_noise",
         ),
         (
+            {"datasets": [{"suite_spec": "metaworld:reach", "episodes_per_task": 1, "frames": 16}]},
+            "datasets[0]",
+        ),
+        (  # retired: the message names its last version
             {"datasets": [{"suite_spec": "metaworld:reach", "episodes_per_task": 1,
-                           "frames_after_success": 1.5}]},  # fmt: skip
+                           "frames_after_success": 8}]},  # fmt: skip
             "datasets[0].frames_after_success",
         ),
         ({"rows": [{"name": "a", "policy": "act", "trained_as": "b"}]}, "rows[0].trained_as"),
@@ -412,26 +416,19 @@ def test_a_dataset_with_cameras_records_and_evaluates_them_and_keeps_its_own_cel
     assert "## metaworld:reach, 2 episodes per task, 32 px, cameras front,top, 2 steps" in markdown(results)
 
 
-def test_recording_options_reach_the_recorder_and_keep_their_own_cells(tmp_path):
+def test_a_dart_dataset_records_noisy_episodes_with_the_experts_labels_and_keeps_its_own_cells(tmp_path):
     dart = {"suite_spec": "metaworld:reach", "episodes_per_task": 2, "render_size": 32, "dart_noise": 0.3}
-    after = {"suite_spec": "metaworld:reach", "episodes_per_task": 2, "render_size": 32,
-             "frames_after_success": 8}  # fmt: skip
     fake = FakeCLIs()
-    runner(tmp_path, fake, datasets=[*SPEC["datasets"], dart, after], seeds=[0], budgets=[2]).run(["awm"])
+    runner(tmp_path, fake, datasets=[*SPEC["datasets"], dart], seeds=[0], budgets=[2]).run(["awm"])
     recordings = [c for c in fake.calls if c[1:3] == ["-m", "lerobot_awm.envs.recording"]]
     noise = [c[c.index("--action-noise") + 1 :][:3] if "--action-noise" in c else None for c in recordings]
-    assert noise == [None, ["0.3", "--action-labels", "expert"], None]
-    extra = [c[c.index(flag) + 1] if (flag := "--frames-after-success") in c else None for c in recordings]
-    assert extra == [None, None, "8"]
+    assert noise == [None, ["0.3", "--action-labels", "expert"]]
     results = json.loads((tmp_path / "results" / "tiny.json").read_text())
     assert {c["dataset"] for c in results["cells"].values()} == {
         "metaworld:reach,push|2|32px",
         "metaworld:reach|2|32px|dart0.3",
-        "metaworld:reach|2|32px|after8",
     }
-    report = markdown(results)
-    assert "## metaworld:reach, 2 episodes per task, 32 px, DART noise 0.3, 2 steps" in report
-    assert "## metaworld:reach, 2 episodes per task, 32 px, 8 frames after success, 2 steps" in report
+    assert "## metaworld:reach, 2 episodes per task, 32 px, DART noise 0.3, 2 steps" in markdown(results)
 
 
 def test_goal_choice_cells_record_and_report_the_other_task(tmp_path):
@@ -758,21 +755,21 @@ def test_compare_pools_more_seeds_run_later_as_their_own_experiment(tmp_path, ca
 
 
 def test_compare_against_pairs_a_row_on_a_dataset_recorded_another_way(tmp_path, capsys):
-    plain, longer = tmp_path / "plain", tmp_path / "longer"
-    plain.mkdir(), longer.mkdir()
+    plain, noisy = tmp_path / "plain", tmp_path / "noisy"
+    plain.mkdir(), noisy.mkdir()
     runner(plain, FakeCLIs()).run(["awm"])
-    after = [{**SPEC["datasets"][0], "frames_after_success": 8}]
-    runner(longer, FakeCLIs(), datasets=after, name="tiny_after").run(["awm"])
-    plain_path, longer_path = plain / "results" / "tiny.json", longer / "results" / "tiny.json"
-    results, other = (json.loads(path.read_text()) for path in (longer_path, plain_path))
+    dart = [{**SPEC["datasets"][0], "dart_noise": 0.3}]
+    runner(noisy, FakeCLIs(), datasets=dart, name="tiny_dart").run(["awm"])
+    plain_path, noisy_path = plain / "results" / "tiny.json", noisy / "results" / "tiny.json"
+    results, other = (json.loads(path.read_text()) for path in (noisy_path, plain_path))
     merged, name = against(results, other, "awm")
     assert name == "awm@tiny"
-    key = "metaworld:reach,push|2|32px|after8"
+    key = "metaworld:reach,push|2|32px|dart0.3"
     ours, theirs = success_matrices(merged)[("awm", key, 4)], success_matrices(merged)[(name, key, 4)]
     plain_awm = success_matrices(other)[("awm", "metaworld:reach,push|2|32px", 4)]
     np.testing.assert_array_equal(theirs["all"], plain_awm["all"])
     difference = paired_difference(ours["all"], theirs["all"])
-    experiments_main(["compare", str(longer_path), "awm", "awm", "--against", str(plain_path)])
+    experiments_main(["compare", str(noisy_path), "awm", "awm", "--against", str(plain_path)])
     assert f"awm - awm@tiny: {100 * difference['mean']:+.1f} points" in capsys.readouterr().out
     with pytest.raises(ValueError, match="has no row 'diffusion'"):
         against(results, other, "diffusion")

@@ -98,56 +98,6 @@ def test_episode_is_deterministic_and_records_the_executed_action():
     )  # noise was added
 
 
-def test_frames_after_success_continue_the_experts_episode_into_the_goal():
-    env = SUITE.make_env("reach", seed_split="train", render_size=32, end_at_success=False)
-    plain_env = SUITE.make_env("reach", seed_split="train", render_size=32)
-    try:
-        plain, plain_ok = recording.run_episode(plain_env, SUITE.make_expert(plain_env), 4, 0.0, None)
-        longer, longer_ok = recording.run_episode(
-            env, SUITE.make_expert(env), 4, 0.0, None, frames_after_success=12
-        )
-        goal = env.privileged_state[-3:]
-        with pytest.raises(ValueError, match="end_at_success=False"):
-            recording.run_episode(
-                plain_env, SUITE.make_expert(plain_env), 4, 0.0, None, frames_after_success=1
-            )
-    finally:
-        env.close()
-        plain_env.close()
-    assert plain_ok and longer_ok and len(longer) == len(plain) + 12
-    for short_frame, long_frame in zip(plain, longer, strict=False):
-        np.testing.assert_array_equal(short_frame[ACTION], long_frame[ACTION])
-
-    # The demonstration goes on towards the goal: its last frame's hand is nearer it than at first success.
-    def hand_to_goal(frame):
-        return np.linalg.norm(frame["observation.state"][:3] - goal)
-
-    assert hand_to_goal(longer[-1]) < hand_to_goal(longer[len(plain)]) - 0.01
-
-
-def test_an_env_that_does_not_end_at_success_reports_success_at_truncation():
-    env = SUITE.make_env(
-        "reach", seed_split="train", render_size=32, end_at_success=False, episode_length=120
-    )
-    expert = SUITE.make_expert(env)
-    try:
-        env.reset(seed=4)
-        expert.reset()
-        succeeded_at, step, done = None, 0, False
-        while not done:
-            _, _, terminated, truncated, info = env.step(expert.act())
-            step += 1
-            if info["is_success"] and succeeded_at is None:
-                succeeded_at = step
-            assert not terminated
-            done = truncated
-        with pytest.raises(ValueError, match="end_at_success: expected a bool"):
-            SUITE.make_env("reach", end_at_success="no")
-    finally:
-        env.close()
-    assert succeeded_at is not None and step == 120 and info["final_info"]["is_success"]
-
-
 class _InterruptingSuite:
     """The Meta-World suite, but Ctrl-C arrives after `after` expert actions."""
 

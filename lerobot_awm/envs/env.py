@@ -60,9 +60,7 @@ class SuiteEnv(gym.Env, abc.ABC):
         objects.box.<cam> (K, 4)    float32  -> observation.objects.box.<cam>
 
     An episode ends at success (terminated) or after `episode_length` steps (truncated); its last step also
-    carries `info["final_info"]`, where lerobot-eval reads success (whether the episode ever succeeded).
-    With `end_at_success=False` only `episode_length` ends it, so that the recorder can keep the expert
-    going past success. Actions must be finite; values outside
+    carries `info["final_info"]`, where lerobot-eval reads success. Actions must be finite; values outside
     the action space are clipped to it, as the recorder does before it records an action.
 
     A subclass sets `suite` and `action_space` and implements the simulator hooks at the end of this class.
@@ -82,7 +80,6 @@ class SuiteEnv(gym.Env, abc.ABC):
         novel_appearance: bool = False,
         outcomes_file: str | None = None,  # append every finished episode's outcome here (envs/outcomes.py)
         evaluation_id: str | None = None,  # names the evaluation in those lines (one per create_envs)
-        end_at_success: bool = True,
         render_mode: str = "rgb_array",
     ) -> None:
         super().__init__()
@@ -100,9 +97,6 @@ class SuiteEnv(gym.Env, abc.ABC):
         self.novel_appearance = bool(novel_appearance)
         self.outcomes_file = outcomes_file
         self.evaluation_id = evaluation_id
-        if not isinstance(end_at_success, bool):
-            raise ValueError(f"end_at_success: expected a bool, got {end_at_success!r}")
-        self.end_at_success = end_at_success
         if render_mode != "rgb_array":
             raise ValueError(f"render_mode: only 'rgb_array' is supported, got {render_mode!r}")
         self.render_mode = render_mode
@@ -115,7 +109,6 @@ class SuiteEnv(gym.Env, abc.ABC):
         self.scene_seed: int | None = None
         self._steps = 0
         self._done = True
-        self._succeeded = False  # at success at some step of this episode
         self._last_obs: dict[str, Any] | None = None
 
     # ---- gymnasium API ------------------------------------------------------------------------------------
@@ -129,7 +122,6 @@ class SuiteEnv(gym.Env, abc.ABC):
         self._reset_scene(rng)
         self._steps = 0
         self._done = False
-        self._succeeded = False
         return self._observation(), {"is_success": False, "task": self.task, "sim_seed": self.scene_seed}
 
     def step(self, action: np.ndarray):
@@ -137,14 +129,11 @@ class SuiteEnv(gym.Env, abc.ABC):
             raise RuntimeError("step: the episode has ended (or never started); call reset()")
         reward, is_success = self._simulate(self._checked_action(action))
         self._steps += 1
-        self._succeeded |= is_success
-        terminated = is_success and self.end_at_success
-        truncated = not terminated and self._steps >= self._max_episode_steps
-        self._done = terminated or truncated
+        truncated = not is_success and self._steps >= self._max_episode_steps
+        self._done = is_success or truncated
         info: dict[str, Any] = {"is_success": is_success, "task": self.task}
         if self._done:
-            succeeded = self._succeeded
-            info["final_info"] = {"task": self.task, "is_success": succeeded, **self._final_info(succeeded)}
+            info["final_info"] = {"task": self.task, "is_success": is_success, **self._final_info(is_success)}
             if self.outcomes_file is not None:
                 where = {
                     "sim_seed": self.scene_seed,
@@ -152,7 +141,7 @@ class SuiteEnv(gym.Env, abc.ABC):
                     "instruction": self.task_description,
                 }
                 append_outcome(self.outcomes_file, {**info["final_info"], **where})
-        return self._observation(), float(reward), terminated, truncated, info
+        return self._observation(), float(reward), is_success, truncated, info
 
     def render(self) -> np.ndarray:
         """The first camera's frame of the current step, (S, S, 3) uint8."""

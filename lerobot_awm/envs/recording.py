@@ -1,15 +1,11 @@
 """Record a LeRobotDataset v3.0 from a suite's scripted expert: only successful episodes, all or nothing.
 
     python -m lerobot_awm.envs.recording --suite metaworld:easy3 --episodes-per-task 50 \
-        --root data/mw_easy3 --repo-id local/mw_easy3 [--action-noise 0.1] [--seed 0] \
-        [--frames-after-success 16]
+        --root data/mw_easy3 --repo-id local/mw_easy3 [--action-noise 0.1] [--seed 0]
 
 Scenes come from the suite's train seed range (disjoint from lerobot-eval's) and phrasings from the train
-split only. An episode ends at the expert's first success, as lerobot-eval's do, unless
-`--frames-after-success` keeps the expert going: the approach then leads into the goal instead of stopping
-at the rim of its success region, which is where a policy that imitates it stops. Attempt i of a task uses
-seed `seed + i`, and its action noise is drawn from an RNG fixed by (seed, task, i): a recording is
-reproducible. The dataset is written to a hidden directory beside `--root`
+split only. Attempt i of a task uses seed `seed + i`, and its action noise is drawn from an RNG fixed by
+(seed, task, i): a recording is reproducible. The dataset is written to a hidden directory beside `--root`
 and renamed onto it only once finalized, so an interrupted or failed run leaves no dataset behind.
 """
 
@@ -91,7 +87,6 @@ class RecordingSummary:
     seed: int
     action_noise: float
     action_labels: str
-    frames_after_success: int
     env_kwargs: dict
     counts: dict[str, TaskCount] = field(default_factory=dict)
 
@@ -112,25 +107,15 @@ def _noise_rng(seed: int, task: str, attempt: int) -> np.random.Generator:
 
 
 def run_episode(
-    env,
-    expert,
-    seed: int,
-    action_noise: float,
-    rng: np.random.Generator,
-    action_labels: str = "executed",
-    frames_after_success: int = 0,
+    env, expert, seed: int, action_noise: float, rng: np.random.Generator, action_labels: str = "executed"
 ) -> tuple[list[dict], bool]:
     """One expert episode -> (frames, success); each frame pairs an observation with its action label: the
     action executed, or with `action_labels="expert"` the expert's own action before the noise (DART: the
-    noise takes the episode to states the expert alone never visits, and the labels show it recovering).
-    `frames_after_success` > 0 needs an env made with `end_at_success=False`."""
-    if frames_after_success and env.end_at_success:
-        raise ValueError("frames_after_success: the env ends at success; make it with end_at_success=False")
+    noise takes the episode to states the expert alone never visits, and the labels show it recovering)."""
     obs, _ = env.reset(seed=seed)
     expert.reset()
     low, high = env.action_space.low, env.action_space.high
     frames: list[dict] = []
-    succeeded, frames_since_success = False, 0
     while True:
         raw = expert.act()
         noise = rng.normal(0.0, action_noise, size=raw.shape) if action_noise > 0 else 0.0
@@ -141,20 +126,12 @@ def run_episode(
         frame["task"] = env.task_description
         frames.append(frame)
         obs, _, terminated, truncated, info = env.step(action)
-        if succeeded:
-            frames_since_success += 1
-        succeeded |= bool(info["is_success"])
-        if terminated or truncated or (succeeded and frames_since_success >= frames_after_success):
-            return frames, succeeded
+        if terminated or truncated:
+            return frames, bool(info["is_success"])
 
 
 def _check_args(
-    episodes_per_task: int,
-    action_noise: float,
-    action_labels: str,
-    frames_after_success: int,
-    seed: int,
-    max_attempts: int | None,
+    episodes_per_task: int, action_noise: float, action_labels: str, seed: int, max_attempts: int | None
 ) -> None:
     if isinstance(episodes_per_task, bool) or not isinstance(episodes_per_task, int) or episodes_per_task < 1:
         raise ValueError(f"episodes_per_task: expected a positive int, got {episodes_per_task!r}")
@@ -162,12 +139,6 @@ def _check_args(
         raise ValueError(f"action_noise: expected a finite std >= 0, got {action_noise!r}")
     if action_labels not in ACTION_LABELS:
         raise ValueError(f"action_labels: expected one of {ACTION_LABELS}, got {action_labels!r}")
-    if (
-        isinstance(frames_after_success, bool)
-        or not isinstance(frames_after_success, int)
-        or frames_after_success < 0
-    ):
-        raise ValueError(f"frames_after_success: expected an int >= 0, got {frames_after_success!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed: expected an int >= 0, got {seed!r}")
     if max_attempts is not None and max_attempts < episodes_per_task:
@@ -186,7 +157,6 @@ def record(
     seed: int = 0,
     action_noise: float = 0.0,
     action_labels: str = "executed",
-    frames_after_success: int = 0,
     max_attempts: int | None = None,
     use_videos: bool = False,
     image_writer_threads: int = 2,
@@ -197,7 +167,7 @@ def record(
     `max_attempts` (default 3x episodes_per_task) bounds the tries per task; a task that falls short is
     reported, not fatal. `env_kwargs` go to `suite.make_env` (render_size, cameras, episode_length, ...).
     """
-    _check_args(episodes_per_task, action_noise, action_labels, frames_after_success, seed, max_attempts)
+    _check_args(episodes_per_task, action_noise, action_labels, seed, max_attempts)
     root = Path(root)
     if root.exists():
         raise FileExistsError(
@@ -207,17 +177,8 @@ def record(
         raise ValueError("tasks: nothing to record")
     max_attempts = max_attempts or 3 * episodes_per_task
     env_kwargs = {**(env_kwargs or {}), "seed_split": "train", "instruction_split": "train"}
-    if frames_after_success:
-        env_kwargs["end_at_success"] = False
     summary = RecordingSummary(
-        suite.name,
-        list(tasks),
-        episodes_per_task,
-        seed,
-        action_noise,
-        action_labels,
-        frames_after_success,
-        dict(env_kwargs),
+        suite.name, list(tasks), episodes_per_task, seed, action_noise, action_labels, dict(env_kwargs)
     )
 
     root.parent.mkdir(parents=True, exist_ok=True)
@@ -252,7 +213,6 @@ def record(
                         action_noise,
                         _noise_rng(seed, task, attempt),
                         action_labels,
-                        frames_after_success,
                     )
                     count.attempted += 1
                     if success:
@@ -314,13 +274,6 @@ def main(argv: Sequence[str] | None = None) -> RecordingSummary:
         help="each frame's action: the one executed (noise included) or the expert's own before the noise "
         "(DART: recoveries from the states the noise leads to)",
     )
-    p.add_argument(
-        "--frames-after-success",
-        type=int,
-        default=0,
-        help="frames the expert keeps acting after its first success (cut short by --episode-length); "
-        "0: the episode ends at success, as in lerobot-eval",
-    )
     p.add_argument("--seed", type=int, default=0, help="first train seed; attempt i uses seed + i")
     p.add_argument("--max-attempts", type=int, default=None, help="tries per task (default 3x episodes)")
     p.add_argument("--render-size", type=int, default=None)
@@ -347,7 +300,6 @@ def main(argv: Sequence[str] | None = None) -> RecordingSummary:
         seed=args.seed,
         action_noise=args.action_noise,
         action_labels=args.action_labels,
-        frames_after_success=args.frames_after_success,
         max_attempts=args.max_attempts,
         use_videos=args.use_videos,
         env_kwargs=env_kwargs,

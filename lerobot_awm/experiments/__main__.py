@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         metavar="RESULTS",
         help="read the second row from this results file: the same protocol and seeds on a dataset "
-        "recorded from the same scenes in another way (DART noise, frames after success)",
+        "recorded from the same scenes in another way (DART noise, or at another commit)",
     )
     readme = commands.add_parser("readme", help="regenerate a README's results blocks from results files")
     readme.add_argument("document", type=Path, help="e.g. README.md, with <!-- results: NAME --> blocks")

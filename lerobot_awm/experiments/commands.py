@@ -77,16 +77,10 @@ def record_command(bin_dir: Path, dataset: Dataset, episodes: int, root: Path, h
         "--render-size",
         str(dataset.render_size),
         *(["--cameras", dataset.cameras] if dataset.cameras else []),
-        # Held-out episodes (diagnose's) stay as lerobot-eval's: noiseless and ending at success, so that they
-        # measure the world model on the expert's states.
+        # Held-out episodes (diagnose's) stay noiseless: they measure the world model on the expert's states.
         *(
             ["--action-noise", str(dataset.dart_noise), "--action-labels", "expert"]
             if dataset.dart_noise and not heldout
-            else []
-        ),
-        *(
-            ["--frames-after-success", str(dataset.frames_after_success)]
-            if dataset.frames_after_success and not heldout
             else []
         ),
         *(["--seed", str(DIAGNOSE_FIRST_SEED)] if heldout else []),

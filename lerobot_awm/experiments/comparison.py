@@ -4,12 +4,12 @@ protocol's results on other training seeds: the pairs the table's "Δ vs the fir
 from __future__ import annotations
 
 from lerobot_awm.experiments.report import success_matrices
-from lerobot_awm.experiments.spec import Dataset
+from lerobot_awm.experiments.spec import Dataset, dataset_from_json
 from lerobot_awm.experiments.stats import METHOD, interval, paired_difference
 
 POOLED_PROTOCOL = ("datasets", "budgets", "batch_size", "eval_episodes", "scenes", "instruction_split")
 # What the datasets of `against` must share: their scenes, episodes and images; they may differ in how the
-# expert's episodes were recorded (DART noise, frames after success).
+# expert's episodes were recorded (DART noise, or a recording option of another commit).
 RECORDED_ALIKE = ("suite_spec", "episodes_per_task", "render_size", "cameras")
 
 
@@ -65,11 +65,17 @@ def against(results: dict, other: dict, row: str) -> tuple[dict, str]:
     if row not in {r["name"] for r in theirs["rows"]}:
         raise ValueError(f"against: {theirs['name']!r} has no row {row!r}")
 
-    def alike(dataset: dict) -> tuple:
-        return tuple(Dataset(**dataset).to_json().get(field) for field in RECORDED_ALIKE)
+    def parsed(experiment: dict) -> list[Dataset]:
+        return [
+            dataset_from_json(d, f"datasets[{i}]", experiment["name"])
+            for i, d in enumerate(experiment["datasets"])
+        ]
 
-    own_keys = {alike(d): Dataset(**d).key for d in mine["datasets"]}
-    key_for = {Dataset(**d).key: own_keys.get(alike(d)) for d in theirs["datasets"]}
+    def alike(dataset: Dataset) -> tuple:
+        return tuple(getattr(dataset, field) for field in RECORDED_ALIKE)
+
+    own_keys = {alike(d): d.key for d in parsed(mine)}
+    key_for = {d.key: own_keys.get(alike(d)) for d in parsed(theirs)}
     name = f"{row}@{theirs['name']}"
     added = {
         f"{name}|{key}": {**cell, "row": name, "dataset": key_for[cell["dataset"]]}

@@ -56,13 +56,10 @@ class Dataset:
     # Std of Gaussian noise on the expert's executed actions, each frame labelled with the expert's own action
     # (DART): the data show recoveries from states the noiseless expert never visits. 0: no noise.
     dart_noise: float = 0.0
-    # Frames the expert keeps acting after its first success, so that the demonstrations lead into the goal
-    # rather than stopping at the rim of its success region. 0: episodes end at success, as lerobot-eval's.
-    frames_after_success: int = 0
 
     def to_json(self) -> dict:
-        """The dataset as written in results files; the optional fields only when set, so that results
-        recorded before they existed still match their definition."""
+        """The dataset as written in results files; `cameras` and `dart_noise` only when set, so that results
+        recorded before the fields existed still match their definition."""
         out = {
             "suite_spec": self.suite_spec,
             "episodes_per_task": self.episodes_per_task,
@@ -72,24 +69,20 @@ class Dataset:
             out["cameras"] = self.cameras
         if self.dart_noise:
             out["dart_noise"] = self.dart_noise
-        if self.frames_after_success:
-            out["frames_after_success"] = self.frames_after_success
         return out
 
     @property
     def key(self) -> str:
         cameras = f"|{self.cameras}" if self.cameras else ""
         dart = f"|dart{self.dart_noise:g}" if self.dart_noise else ""
-        after = f"|after{self.frames_after_success}" if self.frames_after_success else ""
-        return f"{self.suite_spec}|{self.episodes_per_task}|{self.render_size}px{cameras}{dart}{after}"
+        return f"{self.suite_spec}|{self.episodes_per_task}|{self.render_size}px{cameras}{dart}"
 
     @property
     def title(self) -> str:
         """How tables name it."""
         cameras = f", cameras {self.cameras}" if self.cameras else ""
         dart = f", DART noise {self.dart_noise:g}" if self.dart_noise else ""
-        after = f", {self.frames_after_success} frames after success" if self.frames_after_success else ""
-        size = f"{self.render_size} px{cameras}{dart}{after}"
+        size = f"{self.render_size} px{cameras}{dart}"
         return f"{self.suite_spec}, {self.episodes_per_task} episodes per task, {size}"
 
 
@@ -139,6 +132,22 @@ NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 # Experiment field removed -> the last plugin version that had it. Committed experiment files that still name
 # one describe what ran at that version; the encoder pretraining went with the option its runs fed.
 RETIRED_FIELDS = {"pretrain_encoder": RETIRED_OPTIONS["encoder_init_path"]}
+# Dataset fields removed after validation, with the last commit that recorded them.
+RETIRED_DATASET_FIELDS = {"frames_after_success": "commit 46a663f"}
+
+
+def dataset_from_json(data: dict, where: str, source: str | Path) -> Dataset:
+    """A dataset as an experiment or results file writes it; a retired or unknown key is an error that names
+    it (`where`, e.g. "datasets[0]", in `source`)."""
+    if retired := next((key for key in data if key in RETIRED_DATASET_FIELDS), None):
+        raise ValueError(
+            f"experiment: `{where}.{retired}` was retired; the last version that had it is "
+            f"{RETIRED_DATASET_FIELDS[retired]}; check that commit out to run {source}."
+        )
+    known = sorted(f.name for f in fields(Dataset))
+    unknown = sorted(set(data) - set(known))
+    _require(not unknown, where, f"only the keys {known}", unknown)
+    return Dataset(**data)
 
 
 def load_experiment(path: str | Path) -> Experiment:
@@ -234,7 +243,7 @@ def load_experiment(path: str | Path) -> Experiment:
             'an object with "suite_spec" and "episodes_per_task"',
             data,
         )
-        dataset = Dataset(**data)
+        dataset = dataset_from_json(data, f"datasets[{i}]", path)
         _require(
             isinstance(dataset.episodes_per_task, int) and dataset.episodes_per_task >= 1,
             f"datasets[{i}].episodes_per_task",
@@ -254,14 +263,6 @@ def load_experiment(path: str | Path) -> Experiment:
             f"datasets[{i}].dart_noise",
             "a finite std >= 0",
             dataset.dart_noise,
-        )
-        _require(
-            isinstance(dataset.frames_after_success, int)
-            and not isinstance(dataset.frames_after_success, bool)
-            and dataset.frames_after_success >= 0,
-            f"datasets[{i}].frames_after_success",
-            "an integer >= 0",
-            dataset.frames_after_success,
         )
         datasets.append(dataset)
 
