@@ -754,6 +754,14 @@ def test_compare_pools_more_seeds_run_later_as_their_own_experiment(tmp_path, ca
         pooled([results[0], other_scenes])
 
 
+def test_reporting_a_results_file_whose_dataset_names_a_retired_option_says_which_commit_ran_it(tmp_path):
+    runner(tmp_path, FakeCLIs(), seeds=[0], budgets=[2]).run(["awm"])
+    results = json.loads((tmp_path / "results" / "tiny.json").read_text())
+    results["experiment"]["datasets"][0]["frames_after_success"] = 16
+    with pytest.raises(ValueError, match=r"`datasets\[0\]\.frames_after_success` was retired.*46a663f"):
+        markdown(results)
+
+
 def test_compare_against_pairs_a_row_on_a_dataset_recorded_another_way(tmp_path, capsys):
     plain, noisy = tmp_path / "plain", tmp_path / "noisy"
     plain.mkdir(), noisy.mkdir()

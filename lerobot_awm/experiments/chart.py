@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_awm.experiments.report import summary
-from lerobot_awm.experiments.spec import Dataset
+from lerobot_awm.experiments.spec import dataset_from_json
 
 
 def chart(results: dict, path: Path) -> Path:
@@ -21,8 +21,8 @@ def chart(results: dict, path: Path) -> Path:
     table = summary(results)
     datasets = experiment["datasets"]
     figure, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 3.6), squeeze=False)
-    for axis, dataset in zip(axes[0], datasets, strict=True):
-        key = Dataset(**dataset).key
+    for i, (axis, dataset) in enumerate(zip(axes[0], datasets, strict=True)):
+        key = dataset_from_json(dataset, f"datasets[{i}]", experiment["name"]).key
         for index, row in enumerate(experiment["rows"]):
             colour = f"C{index}"
             cells = [c for c in results["cells"].values() if (c["row"], c["dataset"]) == (row["name"], key)]

@@ -14,7 +14,7 @@ import numpy as np
 from lerobot_awm.experiments.diagnostic_tables import loss_weighting_table, world_model_table
 from lerobot_awm.experiments.goal_choice import instruction_pair_table, other_task_text, phrasing_table
 from lerobot_awm.experiments.results_file import cells_of
-from lerobot_awm.experiments.spec import Dataset
+from lerobot_awm.experiments.spec import dataset_from_json
 from lerobot_awm.experiments.stats import METHOD, interval, paired_difference, percent, summarize
 
 DATA_PATHS = {"frame_cache": "lerobot_awm's frame cache", "lerobot": "LeRobot's own reader"}
@@ -83,7 +83,8 @@ def markdown(results: dict) -> str:
         described = ", ".join(f"{DATA_PATHS[path]} ({count} cells)" for path, count in sorted(paths.items()))
         lines += ["", f"s/step: training wall-clock per step; datasets read through {described}."]
     table = summary(results)
-    for dataset in (Dataset(**fields) for fields in experiment["datasets"]):
+    for i, fields in enumerate(experiment["datasets"]):
+        dataset = dataset_from_json(fields, f"datasets[{i}]", experiment["name"])
         key = dataset.key
         for budget in experiment["budgets"]:
             lines += [
