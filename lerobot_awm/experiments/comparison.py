@@ -8,9 +8,27 @@ from lerobot_awm.experiments.spec import Dataset, dataset_from_json
 from lerobot_awm.experiments.stats import METHOD, interval, paired_difference
 
 POOLED_PROTOCOL = ("datasets", "budgets", "batch_size", "eval_episodes", "scenes", "instruction_split")
+# `against` pairs the same training seeds on datasets that may be recorded differently.
+AGAINST_PROTOCOL = ("seeds", *(field for field in POOLED_PROTOCOL if field != "datasets"))
 # What the datasets of `against` must share: their scenes, episodes and images; they may differ in how the
 # expert's episodes were recorded (DART noise, or a recording option of another commit).
 RECORDED_ALIKE = ("suite_spec", "episodes_per_task", "render_size", "cameras")
+
+
+def _require_same_protocol(first: dict, other: dict, protocol: tuple[str, ...], command: str) -> None:
+    """`other` (a results dict) ran `first`'s protocol, fields `protocol`, on `first`'s scene seeds."""
+    mine, theirs = first["experiment"], other["experiment"]
+    for field in protocol:
+        if theirs.get(field) != mine.get(field):
+            raise ValueError(
+                f"{command}: {theirs['name']!r} has {field}={theirs.get(field)!r}, expected "
+                f"{mine.get(field)!r} as in {mine['name']!r}"
+            )
+    if other["scene_seeds"] != first["scene_seeds"]:
+        raise ValueError(
+            f"{command}: {theirs['name']!r} was evaluated on scene_seeds={other['scene_seeds']!r}, "
+            f"expected {first['scene_seeds']!r}"
+        )
 
 
 def pooled(results: list[dict]) -> dict:
@@ -23,17 +41,7 @@ def pooled(results: list[dict]) -> dict:
     rows = {row["name"]: row for row in first["experiment"]["rows"]}
     for other in results[1:]:
         experiment = other["experiment"]
-        for field in POOLED_PROTOCOL:
-            if experiment.get(field) != first["experiment"].get(field):
-                raise ValueError(
-                    f"pool: {experiment['name']!r} has {field}={experiment.get(field)!r}, expected "
-                    f"{first['experiment'].get(field)!r} as in {first['experiment']['name']!r}"
-                )
-        if other["scene_seeds"] != first["scene_seeds"]:
-            raise ValueError(
-                f"pool: {experiment['name']!r} was evaluated on scene_seeds={other['scene_seeds']!r}, "
-                f"expected {first['scene_seeds']!r}"
-            )
+        _require_same_protocol(first, other, POOLED_PROTOCOL, "pool")
         shared = sorted(set(seeds) & set(experiment["seeds"]))
         if shared:
             raise ValueError(f"pool: training seeds {shared} appear in more than one results file")
@@ -53,15 +61,8 @@ def against(results: dict, other: dict, row: str) -> tuple[dict, str]:
     """`results` with `other`'s row `row` added under the name `row@<other's experiment>`: the same
     protocol and training seeds on datasets recorded from the same scenes in another way, so that
     `comparison` pairs the two recordings' rows cell by cell. -> (merged results, the added row's name)."""
+    _require_same_protocol(results, other, AGAINST_PROTOCOL, "against")
     mine, theirs = results["experiment"], other["experiment"]
-    for field in ("seeds", *POOLED_PROTOCOL[1:]):
-        if theirs.get(field) != mine.get(field):
-            raise ValueError(
-                f"against: {theirs['name']!r} has {field}={theirs.get(field)!r}, expected "
-                f"{mine.get(field)!r} as in {mine['name']!r}"
-            )
-    if other["scene_seeds"] != results["scene_seeds"]:
-        raise ValueError(f"against: {theirs['name']!r} was evaluated on other scene seeds")
     if row not in {r["name"] for r in theirs["rows"]}:
         raise ValueError(f"against: {theirs['name']!r} has no row {row!r}")
 
