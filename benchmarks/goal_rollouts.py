@@ -1,13 +1,17 @@
-"""Where a policy's hand ends up against the goal, in closed-loop reach episodes.
+"""Where a policy's tool centre ends up against the goal, in closed-loop reach episodes.
 
     python benchmarks/goal_rollouts.py --policy-path CKPT/pretrained_model --episodes 6 \
-        [--task reach] [--seed-split validation] [--out rollouts.json]
+        [--task reach] [--seed-split validation] [--set guidance_scale=1.0] [--out rollouts.json]
 
 For each episode (scenes `seed`, `seed + 1`, ...: lerobot-eval's scenes of that split) it prints the goal
-(from the simulator's privileged state, which the policy never sees), the hand's start and final position, its
-closest approach to the goal and the success flag. A policy that reads the goal from the image ends near it;
-one that does not ends near the demonstrations' average goal, whatever the scene's. Works with any LeRobot
-policy checkpoint trained on the suite (`lerobot.policies.factory`), rendering the cameras it was trained on.
+(from the simulator's privileged state, which the policy never sees), the tool centre's start and final
+position (the point Meta-World's success check measures), its closest approach to the goal, split at that
+step into the distance across the table (xy) and the height above the goal (dz), and the success flag. In a
+goal-choice scene it also prints the other marker and the closest approach to it. A policy that reads the
+goal from the image ends near it; one that does not ends near the demonstrations' average goal, whatever the
+scene's. `--set FIELD=VALUE` changes a field of the checkpoint's config for these rollouts (an inference
+setting such as awm_vla's `guidance_scale`). Works with any LeRobot policy checkpoint trained on the suite
+(`lerobot.policies.factory`), rendering the cameras it was trained on.
 """
 
 from __future__ import annotations
@@ -26,14 +30,36 @@ from lerobot_awm.policy.configuration_awm_vla import camera_name
 from lerobot_awm.tools.explain import policy_batch
 from lerobot_awm.utils.files import write_json_atomically
 
+POSES = "objects.pose"  # the env's (K, 7) object poses; slot 0 is Meta-World's tool centre
+TOOL_SLOT, OTHER_MARKER_SLOT = 0, 2
+
 
 def rounded(position: np.ndarray) -> list[float]:
     return [round(float(value), 3) for value in position]
 
 
-def rollouts(policy_path: str, task: str, episodes: int, seed_split: str, seed: int) -> list[dict]:
+def config_with(policy_path: str, settings: list[str]) -> PreTrainedConfig:
+    """The checkpoint's config with each `FIELD=VALUE` of `settings` applied (VALUE read as JSON, else as
+    a string)."""
     config = PreTrainedConfig.from_pretrained(policy_path)
     config.device = "cpu"
+    for setting in settings:
+        field, separator, value = setting.partition("=")
+        if not separator or not hasattr(config, field):
+            raise ValueError(
+                f"--set: expected FIELD=VALUE with a field of {type(config).__name__}, got {setting!r}"
+            )
+        try:
+            setattr(config, field, json.loads(value))
+        except json.JSONDecodeError:
+            setattr(config, field, value)  # a bare string
+    return config
+
+
+def rollouts(
+    policy_path: str, task: str, episodes: int, seed_split: str, seed: int, settings: list[str]
+) -> list[dict]:
+    config = config_with(policy_path, settings)
     policy = get_policy_class(config.type).from_pretrained(policy_path, config=config)
     preprocessor, postprocessor = make_pre_post_processors(config, pretrained_path=policy_path)
     cameras = [camera_name(key) for key in config.image_features]
@@ -48,7 +74,9 @@ def rollouts(policy_path: str, task: str, episodes: int, seed_split: str, seed: 
         obs, _ = env.reset(seed=seed + episode)
         policy.reset()
         goal = env.privileged_state[-3:].copy()  # (3,) Meta-World's goal, the last entries of its state
-        start, distances, success, done = obs["agent_pos"][:3].copy(), [], False, False
+        # The other marker takes object slot 2 in a goal-choice scene (MetaWorldTask.goal_choice).
+        other_goal = obs[POSES][OTHER_MARKER_SLOT, :3].copy() if env.spec_task.goal_choice else None
+        start, tool_path, success, done = obs[POSES][TOOL_SLOT, :3].copy(), [], False, False
         while not done:
             batch = policy_batch(obs, env.task_description, preprocessor)
             with torch.inference_mode():
@@ -56,20 +84,29 @@ def rollouts(policy_path: str, task: str, episodes: int, seed_split: str, seed: 
             obs, _, terminated, truncated, info = env.step(action)
             success |= bool(info.get("is_success", False))
             done = terminated or truncated
-            distances.append(float(np.linalg.norm(obs["agent_pos"][:3] - goal)))
+            tool_path.append(obs[POSES][TOOL_SLOT, :3].copy())
         env.close()
-        records.append(
-            {
-                "scene_seed": seed + episode,
-                "goal": rounded(goal),
-                "hand_start": rounded(start),
-                "hand_final": rounded(obs["agent_pos"][:3]),
-                "closest_m": round(min(distances), 3),
-                "final_m": round(distances[-1], 3),
-                "steps": len(distances),
-                "success": success,
-            }
-        )
+        offsets = np.stack(tool_path) - goal  # (T, 3) tool centre minus goal
+        distances = np.linalg.norm(offsets, axis=1)  # (T,)
+        closest = int(distances.argmin())
+        record = {
+            "scene_seed": seed + episode,
+            "goal": rounded(goal),
+            "tool_start": rounded(start),
+            "tool_final": rounded(tool_path[-1]),
+            "closest_m": round(float(distances[closest]), 3),
+            "closest_xy_m": round(float(np.linalg.norm(offsets[closest, :2])), 3),
+            "closest_dz_m": round(float(offsets[closest, 2]), 3),
+            "final_m": round(float(distances[-1]), 3),
+            "steps": len(tool_path),
+            "success": success,
+        }
+        if other_goal is not None:
+            record["other_goal"] = rounded(other_goal)
+            record["closest_other_m"] = round(
+                float(np.linalg.norm(np.stack(tool_path) - other_goal, axis=1).min()), 3
+            )
+        records.append(record)
         print(json.dumps(records[-1]))
     return records
 
@@ -83,11 +120,17 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=6)
     parser.add_argument("--seed-split", default="validation", choices=["validation", "eval"])
     parser.add_argument("--seed", type=int, default=1000, help="first scene (lerobot-eval's default 1000)")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE", help="change a config field (repeatable)"
+    )
     parser.add_argument("--out", type=Path, default=None, help="also write the records here (JSON)")
     args = parser.parse_args()
-    records = rollouts(args.policy_path, args.task, args.episodes, args.seed_split, args.seed)
+    records = rollouts(args.policy_path, args.task, args.episodes, args.seed_split, args.seed, args.set)
     if args.out:
-        write_json_atomically(args.out, {"policy": args.policy_path, "task": args.task, "episodes": records})
+        write_json_atomically(
+            args.out,
+            {"policy": args.policy_path, "task": args.task, "settings": args.set, "episodes": records},
+        )
 
 
 if __name__ == "__main__":
