@@ -1,11 +1,11 @@
-"""How the instruction reaches the actions: `instruction_film` (the words scale and shift the camera tokens),
-`instruction_dropout` and classifier-free `guidance_scale`."""
+"""How the instruction reaches the actions: `instruction_film` (the words scale and shift the camera tokens)
+and `instruction_dropout`."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from policy_helpers import ACTION_DIM, inference_batch, tiny_config, tiny_policy, training_batch
+from policy_helpers import tiny_config, tiny_policy, training_batch
 
 from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
 
@@ -96,29 +96,9 @@ def test_without_the_option_the_encoder_has_no_film():
     assert tiny_policy().model.vl_encoder.instruction_film is None
 
 
-def test_guidance_without_instruction_dropout_is_refused_naming_both_fields():
-    with pytest.raises(ValueError, match="guidance_scale.*instruction_dropout > 0"):
-        tiny_config(guidance_scale=3.0)
+def test_instruction_dropout_of_every_sample_is_refused_naming_the_field():
     with pytest.raises(ValueError, match="instruction_dropout.*in \\[0, 1\\)"):
         tiny_config(instruction_dropout=1.0)
-
-
-def test_guidance_extrapolates_from_the_instruction_free_velocity_to_the_instructed_one():
-    policy = trained_one_step(instruction_dropout=0.2, num_inference_steps=1)  # one Euler step: linear in s
-    batch = inference_batch(policy.config)
-    noise = torch.randn(2, policy.config.chunk_size, ACTION_DIM, generator=torch.Generator().manual_seed(3))
-
-    def chunk(scale: float, tasks: list[str]) -> torch.Tensor:
-        policy.config.guidance_scale = scale
-        return policy.predict_action_chunk({**batch, "task": tasks}, noise=noise)
-
-    told, retold = ["push the block 0", "push the block 1"], ["open the drawer", "close the drawer"]
-    unguided = chunk(1.0, told)
-    assert not torch.allclose(unguided, chunk(1.0, retold))  # the words matter to the instructed velocity
-    torch.testing.assert_close(chunk(0.0, told), chunk(0.0, retold))  # scale 0: the words are never read
-    torch.testing.assert_close(chunk(1.0 + 1e-6, told), unguided, atol=1e-4, rtol=0)  # the two-pass path
-    extrapolated = unguided + 2 * (unguided - chunk(0.0, told))  # scale 3: twice as far again
-    torch.testing.assert_close(chunk(3.0, told), extrapolated, atol=1e-4, rtol=0)
 
 
 def test_instruction_dropout_hides_the_words_from_the_samples_it_draws():

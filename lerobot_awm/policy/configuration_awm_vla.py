@@ -64,10 +64,8 @@ class AWMVLAConfig(PreTrainedConfig):
     instruction_contrast_weight: float = 0.0  # Weight of L_words, a supervised contrast that pulls the FiLM
     # pooling's vectors of one goal's phrasings together and pushes other goals' apart (goals: the task
     # strings sharing paraphrases); needs instruction_film and instruction_paraphrases; 0 = off
-    instruction_dropout: float = 0.0  # Share of training samples that see no instruction (its words masked):
-    # trains the instruction-free velocity that classifier-free guidance subtracts
-    guidance_scale: float = 1.0  # Classifier-free guidance at inference: v = v_free + scale * (v_instructed -
-    # v_free), which amplifies what the words change; 1 = the instructed velocity alone (one pass per step)
+    instruction_dropout: float = 0.0  # Share of training samples that see no instruction (its words masked),
+    # so that the policy also acts from the scene alone; part of the measured instruction setting (README)
 
     # Transformers
     hidden_dim: int = 128  # Width of the fuser, Q-former and DiT
@@ -128,7 +126,6 @@ class AWMVLAConfig(PreTrainedConfig):
         )
         require(self.vision_backbone in VISION_BACKBONES, "vision_backbone", f"one of {VISION_BACKBONES}")
         require(0.0 <= self.instruction_dropout < 1.0, "instruction_dropout", "in [0, 1)")
-        require(self.guidance_scale >= 0.0, "guidance_scale", "at least 0")
         require(self.instruction_contrast_weight >= 0, "instruction_contrast_weight", "non-negative")
         require(
             self.instruction_film_layers == 0 or (self.instruction_film and self.instruction_film_layers > 0),
@@ -141,11 +138,6 @@ class AWMVLAConfig(PreTrainedConfig):
             "instruction_contrast_weight",
             "0 unless instruction_film=true and instruction_paraphrases is set (it shapes FiLM's pooling, "
             "and the paraphrase table says which instructions name the same goal)",
-        )
-        require(
-            self.guidance_scale == 1.0 or self.instruction_dropout > 0.0,
-            "guidance_scale",
-            "1.0 unless instruction_dropout > 0 (guidance needs the instruction-free velocity it trains)",
         )
         require(
             self.vision_backbone != "pretrained" or bool(self.pretrained_vision_model),

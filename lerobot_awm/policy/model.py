@@ -162,8 +162,8 @@ class AWMVLAModel(nn.Module):
         return self.instructions(observation.instructions, self.action_head.action_position.device)
 
     def _without_some_instructions(self, language: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
-        """`instruction_dropout` of the samples lose their words (every token masked): the model then also
-        learns the instruction-free velocity that guidance needs. Draws use torch's generator."""
+        """`instruction_dropout` of the samples lose their words (every token masked), so that the model also
+        learns to act from the scene alone. Draws use torch's generator."""
         tokens, valid = language  # (B, T, E), (B, T)
         kept = torch.rand(valid.shape[0], device=valid.device) >= self.config.instruction_dropout  # (B,)
         return tokens, valid & kept.unsqueeze(1)
@@ -174,18 +174,9 @@ class AWMVLAModel(nn.Module):
         """An action chunk by `num_inference_steps` Euler steps from `noise`, with what produced it. Reads the
         current frame only; the target encoder never runs."""
         cfg = self.config
-        images, state = observation.current.images, observation.state
-        tokens, valid = self._language(observation)  # (B, T, E), (B, T)
-        batch = state.shape[0]
-        guided = cfg.guidance_scale != 1.0
-        if guided:  # the instructed and the instruction-free velocity in one pass: batch 2B, free second
-            images = {key: torch.cat([image, image]) for key, image in images.items()}
-            state = torch.cat([state, state])
-            tokens, valid = torch.cat([tokens, tokens]), torch.cat([valid, torch.zeros_like(valid)])
-            if future_token_offset is not None and future_token_offset.shape[0] == batch:
-                future_token_offset = torch.cat([future_token_offset, future_token_offset])
-        context = self.vl_encoder(images, tokens, valid)  # (B or 2B, Q, D)
-        shape = (batch, cfg.chunk_size, cfg.action_feature.shape[0])
+        context = self.vl_encoder(observation.current.images, *self._language(observation))  # (B, Q, D)
+        state = observation.state
+        shape = (state.shape[0], cfg.chunk_size, cfg.action_feature.shape[0])
         if noise is None:
             noise = sample_noise(shape, state.device)
         elif tuple(noise.shape) != shape:
@@ -196,17 +187,12 @@ class AWMVLAModel(nn.Module):
         world = head.world(state, context, future_token_offset) if head.world_is_separate else None
 
         def velocity(x_t: Tensor, time: Tensor) -> Tensor:
-            if guided:
-                x_t, time = torch.cat([x_t, x_t]), torch.cat([time, time])
             out = head(state, x_t, time, context, future_token_offset, world=world)
-            activations.append(out.future_activations[:batch])
-            if not guided:
-                return out.velocity
-            instructed, free = out.velocity.chunk(2)  # (B, T, A) each
-            return free + cfg.guidance_scale * (instructed - free)
+            activations.append(out.future_activations)
+            return out.velocity
 
         actions = euler_integrate(velocity, noise.to(state.device), cfg.num_inference_steps)  # (B, T, A)
-        return ActionSample(actions, activations[-1], context[:batch])
+        return ActionSample(actions, activations[-1], context)
 
     def compute_loss(self, batch: dict) -> tuple[Tensor, dict[str, float]]:
         """Flow matching plus the alignment losses, combined by the loss weighting.
