@@ -1,7 +1,7 @@
 """Where a policy's tool centre ends up against the goal, in closed-loop reach episodes.
 
     python benchmarks/goal_rollouts.py --policy-path CKPT/pretrained_model --episodes 6 \
-        [--task reach] [--seed-split validation] [--set guidance_scale=1.0] [--out rollouts.json]
+        [--task reach] [--seed-split validation] [--set num_inference_steps=8] [--out rollouts.json]
 
 For each episode (scenes `seed`, `seed + 1`, ...: lerobot-eval's scenes of that split) it prints the goal
 (from the simulator's privileged state, which the policy never sees), the tool centre's start and final
@@ -10,8 +10,8 @@ step into the distance across the table (xy) and the height above the goal (dz),
 goal-choice scene it also prints the other marker and the closest approach to it. A policy that reads the
 goal from the image ends near it; one that does not ends near the demonstrations' average goal, whatever the
 scene's. `--set FIELD=VALUE` changes a field of the checkpoint's config for these rollouts (an inference
-setting such as awm_vla's `guidance_scale`). Works with any LeRobot policy checkpoint trained on the suite
-(`lerobot.policies.factory`), rendering the cameras it was trained on.
+setting such as awm_vla's `num_inference_steps`). Works with any LeRobot policy checkpoint trained on the
+suite (`lerobot.policies.factory`), rendering the cameras it was trained on.
 """
 
 from __future__ import annotations

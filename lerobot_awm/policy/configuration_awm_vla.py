@@ -65,7 +65,7 @@ class AWMVLAConfig(PreTrainedConfig):
     # pooling's vectors of one goal's phrasings together and pushes other goals' apart (goals: the task
     # strings sharing paraphrases); needs instruction_film and instruction_paraphrases; 0 = off
     instruction_dropout: float = 0.0  # Share of training samples that see no instruction (its words masked),
-    # so that the policy also acts from the scene alone; part of the measured instruction setting (README)
+    # so that the policy also acts from the scene alone (0.2 made no difference on goal-choice validation)
 
     # Transformers
     hidden_dim: int = 128  # Width of the fuser, Q-former and DiT
