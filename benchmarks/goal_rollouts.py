@@ -22,12 +22,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from lerobot.configs.policies import PreTrainedConfig
-from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
 from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.policy.configuration_awm_vla import camera_name
 from lerobot_awm.tools.explain import policy_batch
+from lerobot_awm.tools.offline import config_settings, load_any_policy
 from lerobot_awm.utils.files import write_json_atomically
 
 POSES = "objects.pose"  # the env's (K, 7) object poses; slot 0 is Meta-World's tool centre
@@ -38,30 +37,11 @@ def rounded(position: np.ndarray) -> list[float]:
     return [round(float(value), 3) for value in position]
 
 
-def config_with(policy_path: str, settings: list[str]) -> PreTrainedConfig:
-    """The checkpoint's config with each `FIELD=VALUE` of `settings` applied (VALUE read as JSON, else as
-    a string)."""
-    config = PreTrainedConfig.from_pretrained(policy_path)
-    config.device = "cpu"
-    for setting in settings:
-        field, separator, value = setting.partition("=")
-        if not separator or not hasattr(config, field):
-            raise ValueError(
-                f"--set: expected FIELD=VALUE with a field of {type(config).__name__}, got {setting!r}"
-            )
-        try:
-            setattr(config, field, json.loads(value))
-        except json.JSONDecodeError:
-            setattr(config, field, value)  # a bare string
-    return config
-
-
 def rollouts(
-    policy_path: str, task: str, episodes: int, seed_split: str, seed: int, settings: list[str]
+    policy_path: str, task: str, episodes: int, seed_split: str, seed: int, settings: dict
 ) -> list[dict]:
-    config = config_with(policy_path, settings)
-    policy = get_policy_class(config.type).from_pretrained(policy_path, config=config)
-    preprocessor, postprocessor = make_pre_post_processors(config, pretrained_path=policy_path)
+    policy, preprocessor, postprocessor = load_any_policy(policy_path, settings)
+    config = policy.config
     cameras = [camera_name(key) for key in config.image_features]
     image_size = next(iter(config.image_features.values())).shape[-1]
     suite, _ = parse_suite_spec(f"metaworld:{task}")
@@ -86,26 +66,25 @@ def rollouts(
             done = terminated or truncated
             tool_path.append(obs[POSES][TOOL_SLOT, :3].copy())
         env.close()
-        offsets = np.stack(tool_path) - goal  # (T, 3) tool centre minus goal
+        path = np.stack(tool_path)  # (T, 3)
+        offsets = path - goal  # (T, 3) tool centre minus goal
         distances = np.linalg.norm(offsets, axis=1)  # (T,)
         closest = int(distances.argmin())
         record = {
             "scene_seed": seed + episode,
             "goal": rounded(goal),
             "tool_start": rounded(start),
-            "tool_final": rounded(tool_path[-1]),
+            "tool_final": rounded(path[-1]),
             "closest_m": round(float(distances[closest]), 3),
             "closest_xy_m": round(float(np.linalg.norm(offsets[closest, :2])), 3),
             "closest_dz_m": round(float(offsets[closest, 2]), 3),
             "final_m": round(float(distances[-1]), 3),
-            "steps": len(tool_path),
+            "steps": len(path),
             "success": success,
         }
         if other_goal is not None:
             record["other_goal"] = rounded(other_goal)
-            record["closest_other_m"] = round(
-                float(np.linalg.norm(np.stack(tool_path) - other_goal, axis=1).min()), 3
-            )
+            record["closest_other_m"] = round(float(np.linalg.norm(path - other_goal, axis=1).min()), 3)
         records.append(record)
         print(json.dumps(records[-1]))
     return records
@@ -125,7 +104,11 @@ def main() -> None:
     )
     parser.add_argument("--out", type=Path, default=None, help="also write the records here (JSON)")
     args = parser.parse_args()
-    records = rollouts(args.policy_path, args.task, args.episodes, args.seed_split, args.seed, args.set)
+    try:
+        settings = config_settings(args.set)
+    except ValueError as error:
+        parser.error(str(error))
+    records = rollouts(args.policy_path, args.task, args.episodes, args.seed_split, args.seed, settings)
     if args.out:
         write_json_atomically(
             args.out,

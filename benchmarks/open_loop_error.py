@@ -33,24 +33,11 @@ import re
 from pathlib import Path
 
 import torch
-from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from lerobot.utils.constants import ACTION
 
 import lerobot_awm  # noqa: F401  (registers awm_vla)
-
-
-def load(path: str, overrides: dict):
-    config = PreTrainedConfig.from_pretrained(path)
-    config.device = "cpu"
-    for field, value in overrides.items():
-        if not hasattr(config, field):
-            raise ValueError(f"--set {field}: {config.type} has no such config field")
-        setattr(config, field, value)
-    policy = get_policy_class(config.type).from_pretrained(path, config=config).eval()
-    preprocessor, postprocessor = make_pre_post_processors(config, pretrained_path=path)
-    return policy, preprocessor, postprocessor
+from lerobot_awm.tools.offline import config_settings, load_any_policy
 
 
 def swap_words(text: str, pair: tuple[str, str]) -> str:
@@ -66,10 +53,16 @@ def swap_words(text: str, pair: tuple[str, str]) -> str:
 
 
 def open_loop_error(
-    path: str, dataset_root: str, frames: int, samples: int, seed: int, overrides: dict,
-    swap: tuple[str, str] | None = None, first_frames: int | None = None,
+    path: str,
+    dataset_root: str,
+    frames: int,
+    samples: int,
+    seed: int,
+    overrides: dict,
+    swap: tuple[str, str] | None = None,
+    first_frames: int | None = None,
 ) -> dict:
-    policy, preprocessor, postprocessor = load(path, overrides)
+    policy, preprocessor, postprocessor = load_any_policy(path, overrides)
     cfg = policy.config
     repo_id = f"local/{Path(dataset_root).name}"
     meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
@@ -163,12 +156,10 @@ def main() -> None:
         swap = tuple(word.strip() for word in args.swap_words.split(","))
         if len(swap) != 2 or not all(swap) or swap[0] == swap[1]:
             parser.error(f"--swap-words {args.swap_words!r}: expected two different words, A,B")
-    overrides = {}
-    for spec in args.set:
-        field, _, value = spec.partition("=")
-        if not value:
-            parser.error(f"--set {spec!r}: expected FIELD=JSON_VALUE")
-        overrides[field] = json.loads(value)
+    try:
+        overrides = config_settings(args.set)
+    except ValueError as error:
+        parser.error(str(error))
     results = {}
     for spec in args.policy:
         name, _, path = spec.partition("=")
@@ -182,9 +173,11 @@ def main() -> None:
             f"{name:28s} l1 {r['l1']:.4f} {r['l1_per_dim']}  spread {r['spread']:.4f} {r['spread_per_dim']}"
         )
         if swap is not None:
-            print(f"{'':28s} l1 with {swap[0]}<->{swap[1]} {r['l1_swapped']:.4f}  instruction effect "
-                  f"{r['instruction_effect']:.4f} {r['instruction_effect_per_dim']}  "
-                  f"nearer the expert when told the real instruction: {r['instruction_choice']:.0%}")
+            print(
+                f"{'':28s} l1 with {swap[0]}<->{swap[1]} {r['l1_swapped']:.4f}  instruction effect "
+                f"{r['instruction_effect']:.4f} {r['instruction_effect_per_dim']}  "
+                f"nearer the expert when told the real instruction: {r['instruction_choice']:.0%}"
+            )
     if args.output:
         Path(args.output).write_text(json.dumps(results, indent=1) + "\n")
 

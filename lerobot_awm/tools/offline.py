@@ -1,14 +1,17 @@
-"""What the offline tools (`diagnose`, `refit_readout`) read: a checkpoint on the CPU with its preprocessor,
-and frames sampled from a dataset with the past and future frames that the checkpoint's config asks for."""
+"""What the offline tools (`diagnose`, `refit_readout`, the benchmark scripts) read: a checkpoint on the CPU
+with its processors, and frames sampled from a dataset with the past and future frames that the checkpoint's
+config asks for."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import torch
+from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot.policies.factory import make_pre_post_processors
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
 from lerobot_awm.policy.modeling_awm_vla import AWMVLAPolicy
 from lerobot_awm.policy.objects import is_object_key
@@ -20,6 +23,31 @@ def load_checkpoint(policy_path: str):
     policy.config.device = "cpu"
     preprocessor, _ = make_pre_post_processors(policy.config, pretrained_path=policy_path)
     return policy, preprocessor
+
+
+def config_settings(specs: list[str]) -> dict:
+    """`FIELD=JSON_VALUE` strings (a script's repeatable `--set`) -> {field: value}."""
+    settings = {}
+    for spec in specs:
+        field, _, value = spec.partition("=")
+        if not field or not value:
+            raise ValueError(f"--set {spec!r}: expected FIELD=JSON_VALUE")
+        settings[field] = json.loads(value)
+    return settings
+
+
+def load_any_policy(policy_path: str, settings: dict):
+    """(policy in eval mode on the CPU, preprocessor, postprocessor) of any LeRobot policy checkpoint, its
+    config changed by `settings` (field -> value) first: inference settings a diagnosis varies."""
+    config = PreTrainedConfig.from_pretrained(policy_path)
+    config.device = "cpu"
+    for field, value in settings.items():
+        if not hasattr(config, field):
+            raise ValueError(f"--set {field}: {config.type} has no such config field")
+        setattr(config, field, value)
+    policy = get_policy_class(config.type).from_pretrained(policy_path, config=config).eval()
+    preprocessor, postprocessor = make_pre_post_processors(config, pretrained_path=policy_path)
+    return policy, preprocessor, postprocessor
 
 
 def sample_frames(
