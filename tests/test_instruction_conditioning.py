@@ -1,5 +1,5 @@
 """How the instruction reaches the actions: `instruction_film` (the words scale and shift the camera tokens)
-and `instruction_dropout`."""
+and its context layers."""
 
 from __future__ import annotations
 
@@ -57,24 +57,10 @@ def test_the_policy_trains_the_film_from_the_action_loss():
     assert film.to_scale_shift.weight.grad.abs().sum() > 0
 
 
-def test_film_context_layers_keep_an_instruction_without_words_finite_and_unread():
-    """Instruction dropout masks every token of a sample; attention over no keys would give NaN."""
-    torch.manual_seed(0)
-    film = InstructionFiLM(language_dim=6, dim=4, context_layers=1, num_heads=2)
-    language = torch.randn(2, 3, 6)  # (B, T, E)
-    mask = torch.tensor([[False, False, False], [True, True, False]])
-    pooled = film.pool(language, mask)  # (B, E)
-    assert torch.isfinite(pooled).all()
-    assert torch.equal(pooled[0], torch.zeros(6))
-    assert not torch.allclose(pooled[1], language[1, :2].mean(0))  # the layer changed what is pooled
-
-
-def test_the_policy_trains_through_film_context_layers_with_dropped_instructions():
+def test_the_policy_trains_through_film_context_layers():
     """Two steps: the first moves the adaLN gates, the second FiLM's zero output layer, and only then does
     the action loss reach the layers before the pooling."""
-    policy = trained_one_step(
-        instruction_film=True, instruction_film_layers=1, instruction_dropout=0.5
-    ).train()
+    policy = trained_one_step(instruction_film=True, instruction_film_layers=1).train()
     optimizer = torch.optim.SGD(policy.get_optim_params(), lr=0.5)
     policy.forward(training_batch(policy.config, seed=1))[0].backward()
     optimizer.step()
@@ -94,21 +80,3 @@ def test_film_context_layers_without_film_are_refused_naming_the_field():
 
 def test_without_the_option_the_encoder_has_no_film():
     assert tiny_policy().model.vl_encoder.instruction_film is None
-
-
-def test_instruction_dropout_of_every_sample_is_refused_naming_the_field():
-    with pytest.raises(ValueError, match="instruction_dropout.*in \\[0, 1\\)"):
-        tiny_config(instruction_dropout=1.0)
-
-
-def test_instruction_dropout_hides_the_words_from_the_samples_it_draws():
-    def loss(policy, tasks: list[str]) -> float:
-        batch = {**training_batch(policy.config, seed=1), "task": tasks}
-        torch.manual_seed(5)  # the same flow-matching noise and dropout draws for both instructions
-        return policy.forward(batch)[0].item()
-
-    told = [f"push the block {i % 2}" for i in range(4)]
-    retold = ["open the drawer"] * 4
-    for dropout, words_matter in ((0.0, True), (0.999, False)):
-        policy = trained_one_step(instruction_dropout=dropout).train()
-        assert (loss(policy, told) != loss(policy, retold)) == words_matter

@@ -49,6 +49,7 @@ RETIRED_OPTIONS |= dict.fromkeys(
 )
 RETIRED_OPTIONS["future_state_weight"] = "0.2.0.dev (commit 2c31a13)"
 RETIRED_OPTIONS["guidance_scale"] = "0.2.0.dev (commit b5d9eee)"
+RETIRED_OPTIONS["instruction_dropout"] = "0.2.0.dev (commit f241061)"
 
 # A value of a kept option that was removed -> (option, the last version that had the value).
 RETIRED_VALUES: dict[tuple[str, str], str] = {("action_context", "future_sequence"): LAST_VERSION_WITH_OPTION}

@@ -64,8 +64,6 @@ class AWMVLAConfig(PreTrainedConfig):
     instruction_contrast_weight: float = 0.0  # Weight of L_words, a supervised contrast that pulls the FiLM
     # pooling's vectors of one goal's phrasings together and pushes other goals' apart (goals: the task
     # strings sharing paraphrases); needs instruction_film and instruction_paraphrases; 0 = off
-    instruction_dropout: float = 0.0  # Share of training samples that see no instruction (its words masked),
-    # so that the policy also acts from the scene alone (0.2 made no difference on goal-choice validation)
 
     # Transformers
     hidden_dim: int = 128  # Width of the fuser, Q-former and DiT
@@ -125,7 +123,6 @@ class AWMVLAConfig(PreTrainedConfig):
             f"in [1, chunk_size={self.chunk_size}]",
         )
         require(self.vision_backbone in VISION_BACKBONES, "vision_backbone", f"one of {VISION_BACKBONES}")
-        require(0.0 <= self.instruction_dropout < 1.0, "instruction_dropout", "in [0, 1)")
         require(self.instruction_contrast_weight >= 0, "instruction_contrast_weight", "non-negative")
         require(
             self.instruction_film_layers == 0 or (self.instruction_film and self.instruction_film_layers > 0),

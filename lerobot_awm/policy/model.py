@@ -161,13 +161,6 @@ class AWMVLAModel(nn.Module):
     def _language(self, observation: Observation) -> tuple[Tensor, Tensor]:
         return self.instructions(observation.instructions, self.action_head.action_position.device)
 
-    def _without_some_instructions(self, language: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
-        """`instruction_dropout` of the samples lose their words (every token masked), so that the model also
-        learns to act from the scene alone. Draws use torch's generator."""
-        tokens, valid = language  # (B, T, E), (B, T)
-        kept = torch.rand(valid.shape[0], device=valid.device) >= self.config.instruction_dropout  # (B,)
-        return tokens, valid & kept.unsqueeze(1)
-
     def sample_actions(
         self, observation: Observation, noise: Tensor | None = None, future_token_offset: Tensor | None = None
     ) -> ActionSample:
@@ -213,12 +206,7 @@ class AWMVLAModel(nn.Module):
         if self.training and cfg.instruction_paraphrases:
             observation = replace(observation, instructions=self._augmenter()(observation.instructions))
         language = self._language(observation)
-        seen_language = (
-            self._without_some_instructions(language)
-            if self.training and cfg.instruction_dropout > 0
-            else language
-        )
-        context = self.vl_encoder(observation.current.images, *seen_language)  # (B, Q, D)
+        context = self.vl_encoder(observation.current.images, *language)  # (B, Q, D)
         targets = None if action_free else read_actions(batch, cfg, observation.batch_size)
         shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
         noised = self.flow_matching.noise(targets, shape, observation.state.device)

@@ -45,21 +45,20 @@ class InstructionFiLM(nn.Module):
         nn.init.zeros_(self.to_scale_shift.bias)
 
     def _contextual(self, language: Tensor, language_mask: Tensor) -> Tensor:
-        """(B, T, E) -> (B, T, E) through the context layers. An instruction without tokens (instruction
-        dropout) attends to its padding, which keeps it finite; `weights` gives those tokens no weight."""
-        padding = ~language_mask & language_mask.any(dim=1, keepdim=True)  # (B, T)
+        """(B, T, E) -> (B, T, E) through the context layers. Every instruction has tokens (the tokenizer's
+        own markers at least), so no row attends to nothing."""
         for layer in self.context:
-            language = layer(language, key_padding_mask=padding)
+            language = layer(language, key_padding_mask=~language_mask)
         return language
 
     def _weights(self, contextual: Tensor, language_mask: Tensor) -> Tensor:
         scores = self.keys(contextual) @ self.query / contextual.shape[-1] ** 0.5  # (B, T)
         scores = scores.masked_fill(~language_mask, torch.finfo(scores.dtype).min)
-        return scores.softmax(dim=-1) * language_mask
+        return scores.softmax(dim=-1)
 
     def weights(self, language: Tensor, language_mask: Tensor) -> Tensor:
         """language: (B, T, E) frozen token embeddings; language_mask: (B, T) valid. Returns the pooling's
-        weight of each token (B, T); an instruction without tokens has none."""
+        weight of each token (B, T), none on padding."""
         return self._weights(self._contextual(language, language_mask), language_mask)
 
     def pool(self, language: Tensor, language_mask: Tensor) -> Tensor:
