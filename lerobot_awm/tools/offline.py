@@ -17,14 +17,6 @@ from lerobot_awm.policy.modeling_awm_vla import AWMVLAPolicy
 from lerobot_awm.policy.objects import is_object_key
 
 
-def load_checkpoint(policy_path: str):
-    """(policy on the CPU, its preprocessor) from a pretrained_model directory."""
-    policy = AWMVLAPolicy.from_pretrained(policy_path)
-    policy.config.device = "cpu"
-    preprocessor, _ = make_pre_post_processors(policy.config, pretrained_path=policy_path)
-    return policy, preprocessor
-
-
 def config_settings(specs: list[str]) -> dict:
     """`FIELD=JSON_VALUE` strings (a script's repeatable `--set`) -> {field: value}."""
     settings = {}
@@ -48,6 +40,14 @@ def load_any_policy(policy_path: str, settings: dict):
     policy = get_policy_class(config.type).from_pretrained(policy_path, config=config).eval()
     preprocessor, postprocessor = make_pre_post_processors(config, pretrained_path=policy_path)
     return policy, preprocessor, postprocessor
+
+
+def load_checkpoint(policy_path: str):
+    """(awm_vla policy on the CPU, its preprocessor) from a pretrained_model directory."""
+    policy, preprocessor, _ = load_any_policy(policy_path, {})
+    if not isinstance(policy, AWMVLAPolicy):
+        raise ValueError(f"{policy_path}: a {policy.config.type} checkpoint; expected awm_vla")
+    return policy, preprocessor
 
 
 def sample_frames(
