@@ -10,6 +10,12 @@ i of the other: the pairs are written as the same sentence with the colours exch
 task, and two different phrasings of the two tasks. When the first is near 1 and far above the second, a
 policy sees the phrasing in this embedding far more than the goal.
 
+    HF_HUB_OFFLINE=1 python benchmarks/instruction_similarity.py --nearest goal-choice6 [--policy CHECKPOINT]
+
+With `--nearest` (a task set or comma-separated goal-choice tasks), prints instead, for each held-out
+phrasing, the task whose training phrasings and paraphrases (their mean pooled embedding) it lies nearest to,
+by the mean pooling and, with `--policy`, by the learned one: which task a sentence reads as.
+
 With `--policy` (a checkpoint trained with `instruction_film=true`), also prints the weight its learned
 pooling gives each word piece of the first task's phrasings, and the same three cosines for that pooling
 instead of the mean: whether training taught the pooling to read the colour; and each phrasing's margin
@@ -25,7 +31,7 @@ import torch
 
 from lerobot_awm import AWMVLAPolicy
 from lerobot_awm.envs.metaworld.paraphrases import paraphrase_table
-from lerobot_awm.envs.metaworld.tasks import TASKS
+from lerobot_awm.envs.metaworld.tasks import SUITES, TASKS
 from lerobot_awm.policy.components.language import InstructionEmbedder, pool_instruction
 from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
 from lerobot_awm.tools.instruction_pooling import margins
@@ -60,6 +66,20 @@ def print_pooling_weights(embedder: InstructionEmbedder, film: InstructionFiLM, 
         print("  " + " ".join(f"{piece}:{weights[i, j]:.2f}" for j, piece in enumerate(pieces)))
 
 
+def print_nearest(embedder: InstructionEmbedder, film: InstructionFiLM | None, names: list[str]) -> None:
+    table = paraphrase_table(names)
+    taught = [[*TASKS[name].train_instructions, *table[TASKS[name].train_instructions[0]]] for name in names]
+    centres = torch.stack([pooled(embedder, sentences, film).mean(0) for sentences in taught])  # (n_tasks, E)
+    centres = torch.nn.functional.normalize(centres, dim=-1)
+    print(f"  {'task':18s} {'nearest':18s} cosine  own   held-out phrasing")
+    for name in names:
+        for sentence in TASKS[name].heldout_instructions:
+            cosines = centres @ pooled(embedder, [sentence], film)[0]  # (n_tasks,)
+            nearest = names[int(cosines.argmax())]
+            own = cosines[names.index(name)]
+            print(f"  {name:18s} {nearest:18s} {cosines.max():6.2f} {own:5.2f}  {sentence}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -67,7 +87,21 @@ def main() -> None:
     parser.add_argument("--tasks", default="reach-table-blue,reach-table-green", help="two goal-choice tasks")
     parser.add_argument("--split", default="train", choices=("train", "heldout"), help="which phrasings")
     parser.add_argument("--policy", help="an instruction_film checkpoint: also its learned pooling")
+    parser.add_argument("--nearest", help="a task set or goal-choice tasks: held-out phrasings' nearest task")
     args = parser.parse_args()
+    if args.nearest:
+        names = list(SUITES.get(args.nearest, args.nearest.split(",")))
+        if any(name not in TASKS or TASKS[name].goal_choice is None for name in names):
+            raise SystemExit(f"--nearest: expected a task set or goal-choice tasks, got {args.nearest!r}")
+        print("nearest task of each held-out phrasing, by the mean pooling:")
+        print_nearest(InstructionEmbedder(None), None, names)
+        if args.policy:
+            policy = AWMVLAPolicy.from_pretrained(args.policy).eval()
+            if policy.model.vl_encoder.instruction_film is None:
+                raise SystemExit(f"--policy: {args.policy} was trained without instruction_film")
+            print(f"by {args.policy}'s learned pooling:")
+            print_nearest(policy.model.instructions, policy.model.vl_encoder.instruction_film, names)
+        return
     names = args.tasks.split(",")
     if len(names) != 2 or any(name not in TASKS for name in names):
         raise SystemExit(f"--tasks: expected two task names of the Meta-World suite, got {args.tasks!r}")
