@@ -80,6 +80,15 @@ def print_nearest(embedder: InstructionEmbedder, film: InstructionFiLM | None, n
             print(f"  {name:18s} {nearest:18s} {cosines.max():6.2f} {own:5.2f}  {sentence}")
 
 
+def learned_pooling(path: str) -> tuple[InstructionEmbedder, InstructionFiLM]:
+    """The sentence encoder and FiLM pooling of an `instruction_film` checkpoint."""
+    policy = AWMVLAPolicy.from_pretrained(path).eval()
+    film = policy.model.vl_encoder.instruction_film
+    if film is None:
+        raise SystemExit(f"--policy: {path} was trained without instruction_film")
+    return policy.model.instructions, film
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -96,11 +105,8 @@ def main() -> None:
         print("nearest task of each held-out phrasing, by the mean pooling:")
         print_nearest(InstructionEmbedder(None), None, names)
         if args.policy:
-            policy = AWMVLAPolicy.from_pretrained(args.policy).eval()
-            if policy.model.vl_encoder.instruction_film is None:
-                raise SystemExit(f"--policy: {args.policy} was trained without instruction_film")
             print(f"by {args.policy}'s learned pooling:")
-            print_nearest(policy.model.instructions, policy.model.vl_encoder.instruction_film, names)
+            print_nearest(*learned_pooling(args.policy), names)
         return
     names = args.tasks.split(",")
     if len(names) != 2 or any(name not in TASKS for name in names):
@@ -120,11 +126,7 @@ def main() -> None:
     print(f"{args.split} phrasings of {names[0]} and {names[1]} ({n} each), cosine of pooled embeddings:")
     print_cosines(pooled(embedder, list(phrasings[0])), pooled(embedder, list(phrasings[1])))
     if args.policy:
-        policy = AWMVLAPolicy.from_pretrained(args.policy).eval()
-        film = policy.model.vl_encoder.instruction_film
-        if film is None:
-            raise SystemExit(f"--policy: {args.policy} was trained without instruction_film")
-        embedder = policy.model.instructions
+        embedder, film = learned_pooling(args.policy)
         print(f"{args.policy}'s learned pooling, weight of each word piece ({names[0]}):")
         print_pooling_weights(embedder, film, list(phrasings[0]))
         print("cosine of the embeddings it pools:")
