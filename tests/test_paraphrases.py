@@ -2,41 +2,60 @@
 held-out phrasing, and the policy draws them in training only."""
 
 import json
+import random
 import re
 
 import pytest
 import torch
 from policy_helpers import tiny_policy, training_batch
 
-from lerobot_awm.envs.metaworld.paraphrases import MIN_WORD_DISTANCE, main, paraphrase_table, paraphrases
+from lerobot_awm.envs.metaworld.paraphrases import (
+    MAX_PARAPHRASES,
+    MIN_WORD_DISTANCE,
+    actions,
+    main,
+    near_any,
+    paraphrase_table,
+    paraphrases,
+    word_distance,
+    words,
+)
 from lerobot_awm.envs.metaworld.tasks import TASKS
 from lerobot_awm.policy.instruction_augmentation import PARAPHRASE_PROBABILITY, InstructionAugmenter
 
 GOAL_CHOICE = [name for name, task in TASKS.items() if task.goal_choice]
 
 
-def words(sentence: str) -> list[str]:
-    return re.findall(r"[a-z]+", sentence.lower())
-
-
-def word_distance(a: str, b: str) -> int:
-    """Levenshtein distance over words."""
-    first, second = words(a), words(b)
-    row = list(range(len(second) + 1))
-    for i, x in enumerate(first, 1):
-        previous, row[0] = row[:], i
-        for j, y in enumerate(second, 1):
-            row[j] = min(previous[j] + 1, row[j - 1] + 1, previous[j - 1] + (x != y))
-    return row[-1]
-
-
 def test_no_paraphrase_is_a_heldout_phrasing_or_close_to_one():
-    heldout = {h for name in GOAL_CHOICE for h in TASKS[name].heldout_instructions}
-    generated = {s for name in GOAL_CHOICE for s in paraphrases(name)}
-    assert len(generated) > 1000 and not generated & heldout
-    closest = min((word_distance(s, h), s, h) for s in generated for h in heldout)
+    heldout_texts = {h for name in GOAL_CHOICE for h in TASKS[name].heldout_instructions}
+    heldout = [words(h) for h in heldout_texts]
+    generated = [s for name in GOAL_CHOICE for lexicon in (False, True) for s in paraphrases(name, lexicon)]
+    assert len(generated) > 20_000 and not set(generated) & heldout_texts
+    sample = random.Random(0).sample(generated, 2000)  # the full set, pair by pair, is minutes of Python
+    closest = min((word_distance(words(s), h), s, h) for s in sample for h in heldout)
     assert closest[0] >= MIN_WORD_DISTANCE, closest
-    assert word_distance("reach the blue goal", "reach the green goal") == 1  # the measure counts words
+    assert word_distance(words("reach the blue goal"), words("reach the green goal")) == 1  # counts words
+    assert word_distance(words("take the puck"), words("take puck and lift")) == 3
+
+
+def test_the_lexicon_fills_in_other_names_and_nothing_near_a_heldout_phrasing_survives():
+    """With the lexicon every action also takes the object's hypernym ("disc") and push's hyponyms
+    ("nudge"); without it each field keeps its first word. A sentence the lexicon builds within
+    MIN_WORD_DISTANCE words of a held-out phrasing is dropped: "grab the puck and set it at the blue dot"
+    would be 2 words from "take the puck and set it at the blue dot"."""
+    plain, filled = actions("push", lexicon=False), actions("push", lexicon=True)
+    assert "push the puck to {goal}" in plain and not any("disc" in a or "nudge" in a for a in plain)
+    assert {"nudge the disc to {goal}", "shove the hockey puck onto {goal}"} <= set(filled)
+    assert "grab the disk and lay it on {goal}" in actions("pick-place", lexicon=True)
+    assert all(words(s).count("puck") == 1 for s in paraphrases("push-blue"))
+    push = paraphrases("push-blue", lexicon=True)
+    assert len(push) == MAX_PARAPHRASES and any("nudge the disc" in s for s in push)
+    heldout = [words(h) for name in GOAL_CHOICE for h in TASKS[name].heldout_instructions]
+    for sentence in ["grab the puck and set it at the blue dot", "take the puck and set it at the green goal",
+                     "nudge the disc to the blue goal", *(" ".join(h) for h in heldout[:3])]:
+        brute_force = min(word_distance(words(sentence), h) for h in heldout) < MIN_WORD_DISTANCE
+        assert near_any(words(sentence), heldout) == brute_force, sentence
+    assert near_any(words("take the puck and set it at the green goal"), heldout)
 
 
 def test_every_paraphrase_names_its_colour_and_the_other_only_to_exclude_it():

@@ -1,16 +1,18 @@
 """Fit FiLM's instruction pooling with L_words alone, and score where new sentences land.
 
     HF_HUB_OFFLINE=1 python -m lerobot_awm.tools.instruction_pooling \
-        [--tasks reach-table-blue,reach-table-green] [--context-layers 0,1] [--steps 1500] [--seeds 0]
+        [--tasks reach-table-blue,reach-table-green] [--context-layers 0,1] [--steps 1500] [--seeds 0] \
+        [--lexicon]
 
 A closed-loop run of a pooling design takes an hour on this CPU; this takes a minute, because the pooling is
 all that L_words trains. It fits `InstructionFiLM`'s pooling (keys, query, `instruction_film_layers` context
 layers) to a goal-choice pair's generated paraphrases as the policy's training would draw them (half the
 samples a paraphrase, the rest a training phrasing), with every paraphrase that contains `--choose-on` left
-out: those are the forms a setting is chosen on. Then, for each sentence, the margin: the cosine of its
-pooled vector to its own goal's mean pooled paraphrase minus that to the other goal's (2 at best, 0
-undecided, below 0 on the wrong side). Printed: the chosen-on forms' accuracy and mean margin, and each
-held-out phrasing's margin, which the choice must not be made on.
+out: those are the forms a setting is chosen on. Then, for each sentence, the margin: the cosine of its pooled
+vector to its own goal's mean pooled paraphrase minus that to the nearest other goal's (2 at best, 0
+undecided, below 0 on the wrong side). `--tasks` takes a pair or a whole suite (goal-choice6), where a
+sentence can also fall to another task family's goal of its colour. Printed: the chosen-on forms' accuracy and
+mean margin, and each held-out phrasing's margin, which the choice must not be made on.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
 from lerobot_awm.envs.metaworld.paraphrases import paraphrase_table
-from lerobot_awm.envs.metaworld.tasks import TASKS
+from lerobot_awm.envs.metaworld.tasks import SUITES, TASKS
 from lerobot_awm.policy.components.language import InstructionEmbedder
 from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
 from lerobot_awm.policy.instruction_augmentation import InstructionAugmenter
@@ -69,16 +71,17 @@ def margins(
     embedder: InstructionEmbedder, film: InstructionFiLM, goal_sentences: list[list[str]],
     sentences: list[list[str]],
 ) -> list[list[float]]:
-    """For two goals: goal_sentences[g] define goal g's mean pooled vector; returns, for each sentence of
-    sentences[g], its cosine to goal g's mean minus that to the other goal's."""
+    """goal_sentences[g] define goal g's mean pooled vector; returns, for each sentence of sentences[g], its
+    cosine to goal g's mean minus the largest cosine to another goal's."""
     def pooled(texts: list[str]) -> Tensor:
         return F.normalize(film.pool(*embedder(texts, torch.device("cpu"))), dim=-1)  # (N, E)
 
-    centres = F.normalize(torch.stack([pooled(texts).mean(0) for texts in goal_sentences]), dim=-1)  # (2, E)
-    return [
-        (cosines[:, goal] - cosines[:, 1 - goal]).tolist()
-        for goal, cosines in enumerate(pooled(texts) @ centres.T for texts in sentences)
-    ]
+    centres = F.normalize(torch.stack([pooled(texts).mean(0) for texts in goal_sentences]), dim=-1)  # (G, E)
+    result = []
+    for goal, cosines in enumerate(pooled(texts) @ centres.T for texts in sentences):  # (N, G)
+        others = torch.cat([cosines[:, :goal], cosines[:, goal + 1:]], dim=1)  # (N, G - 1)
+        result.append((cosines[:, goal] - others.max(dim=1).values).tolist())
+    return result
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -86,16 +89,20 @@ def main(argv: list[str] | None = None) -> None:
         prog="python -m lerobot_awm.tools.instruction_pooling",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--tasks", default="reach-table-blue,reach-table-green", help="two goal-choice tasks")
+    parser.add_argument(
+        "--tasks", default="reach-table-blue,reach-table-green",
+        help="a suite (goal-choice6) or comma-separated goal-choice tasks, at least two",
+    )
     parser.add_argument("--context-layers", default="0,1", help="comma-separated instruction_film_layers")
     parser.add_argument("--steps", type=int, default=1500, help="batches of 32, as in training")
     parser.add_argument("--seeds", default="0", help="comma-separated seeds")
     parser.add_argument("--choose-on", default="rather than", help="paraphrases with this text are left out")
+    parser.add_argument("--lexicon", action="store_true", help="the paraphrase table built with its lexicon")
     args = parser.parse_args(argv)
-    names = args.tasks.split(",")
-    if len(names) != 2 or any(TASKS.get(name) is None or TASKS[name].goal_choice is None for name in names):
-        raise SystemExit(f"--tasks: expected two goal-choice tasks, got {args.tasks!r}")
-    table = paraphrase_table(names)
+    names = list(SUITES.get(args.tasks, args.tasks.split(",")))
+    if len(names) < 2 or any(TASKS.get(name) is None or TASKS[name].goal_choice is None for name in names):
+        raise SystemExit(f"--tasks: expected a suite or at least two goal-choice tasks, got {args.tasks!r}")
+    table = paraphrase_table(names, args.lexicon)
     fitted = {task: [s for s in options if args.choose_on not in s] for task, options in table.items()}
     # Every phrasing of one task maps to the same paraphrases, so its first phrasing's entry is the task's.
     first_phrasings = [TASKS[name].train_instructions[0] for name in names]
