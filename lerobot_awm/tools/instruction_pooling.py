@@ -4,15 +4,16 @@
         [--tasks reach-table-blue,reach-table-green] [--context-layers 0,1] [--steps 1500] [--seeds 0] \
         [--lexicon]
 
-A closed-loop run of a pooling design takes an hour on this CPU; this takes a minute, because the pooling is
-all that L_words trains. It fits `InstructionFiLM`'s pooling (keys, query, `instruction_film_layers` context
-layers) to a goal-choice pair's generated paraphrases as the policy's training would draw them (half the
-samples a paraphrase, the rest a training phrasing), with every paraphrase that contains `--choose-on` left
-out: those are the forms a setting is chosen on. Then, for each sentence, the margin: the cosine of its pooled
-vector to its own goal's mean pooled paraphrase minus that to the nearest other goal's (2 at best, 0
-undecided, below 0 on the wrong side). `--tasks` takes a pair or a whole suite (goal-choice6), where a
-sentence can also fall to another task family's goal of its colour. Printed: the chosen-on forms' accuracy and
-mean margin, and each held-out phrasing's margin, which the choice must not be made on.
+A closed-loop run of a pooling design takes an hour on this CPU; this takes a minute for a pair (about five
+for goal-choice6), because the pooling is all that L_words trains. It fits `InstructionFiLM`'s pooling (keys,
+query, `instruction_film_layers` context layers) to a goal-choice pair's generated paraphrases as the policy's
+training would draw them (half the samples a paraphrase, the rest a training phrasing), with every paraphrase
+that contains `--choose-on` left out: those are the forms a setting is chosen on. Then, for each sentence, the
+margin: the cosine of its pooled vector to its own goal's mean pooled paraphrase minus that to the nearest
+other goal's (2 at best, 0 undecided, below 0 on the wrong side). `--tasks` takes a pair or a whole suite
+(goal-choice6), where a sentence can also fall to another task family's goal of its colour. Printed: the
+chosen-on forms' accuracy and mean margin, and each held-out phrasing's margin, which the choice must not be
+made on.
 """
 
 from __future__ import annotations
