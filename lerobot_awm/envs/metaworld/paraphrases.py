@@ -26,7 +26,7 @@ from lerobot_awm.envs.metaworld.tasks import GOAL_COLOURS, SUITES, TASKS
 from lerobot_awm.utils.files import write_json_atomically
 
 MIN_WORD_DISTANCE = 3  # every paraphrase differs from every held-out phrasing in at least this many words
-MAX_PARAPHRASES = 3000  # per task: a fixed sample of the lexicon's tens of thousands keeps the table small
+MAX_PARAPHRASES = 3000  # per task: a fixed sample of the lexicon's 13416 push sentences keeps the table small
 
 GOAL_NOUNS = ("goal", "target", "marker", "spot", "mark", "point")
 # Other words for the object and the actions, from WordNet 3.0 (Debian's wordnet-base): a sense's synonyms,
