@@ -27,7 +27,7 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
 from lerobot_awm.envs.metaworld.paraphrases import paraphrase_table
-from lerobot_awm.envs.metaworld.tasks import SUITES, TASKS
+from lerobot_awm.envs.metaworld.tasks import SUITE, TASKS
 from lerobot_awm.policy.components.language import InstructionEmbedder
 from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
 from lerobot_awm.policy.instruction_augmentation import InstructionAugmenter
@@ -100,8 +100,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--choose-on", default="rather than", help="paraphrases with this text are left out")
     parser.add_argument("--lexicon", action="store_true", help="the paraphrase table built with its lexicon")
     args = parser.parse_args(argv)
-    names = list(SUITES.get(args.tasks, args.tasks.split(",")))
-    if len(names) < 2 or any(TASKS.get(name) is None or TASKS[name].goal_choice is None for name in names):
+    try:
+        names = SUITE.resolve_tasks(args.tasks)
+    except ValueError as error:
+        raise SystemExit(f"--tasks: {error}") from None
+    if len(names) < 2 or any(TASKS[name].goal_choice is None for name in names):
         raise SystemExit(f"--tasks: expected a suite or at least two goal-choice tasks, got {args.tasks!r}")
     table = paraphrase_table(names, args.lexicon)
     fitted = {task: [s for s in options if args.choose_on not in s] for task, options in table.items()}

@@ -22,7 +22,7 @@ import re
 import string
 from pathlib import Path
 
-from lerobot_awm.envs.metaworld.tasks import GOAL_COLOURS, SUITES, TASKS
+from lerobot_awm.envs.metaworld.tasks import GOAL_COLOURS, SUITE, TASKS
 from lerobot_awm.utils.files import write_json_atomically
 
 MIN_WORD_DISTANCE = 3  # every paraphrase differs from every held-out phrasing in at least this many words
@@ -92,6 +92,7 @@ def family(task: str) -> str:
 
 
 def words(sentence: str) -> list[str]:
+    """The lower-case words of `sentence`, punctuation dropped."""
     return re.findall(r"[a-z]+", sentence.lower())
 
 
@@ -175,8 +176,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--lexicon", action="store_true", help="fill the object and verbs from LEXICON")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
-    names = list(SUITES.get(args.tasks, args.tasks.split(",")))
-    table = paraphrase_table(names, args.lexicon)
+    table = paraphrase_table(SUITE.resolve_tasks(args.tasks), args.lexicon)
     write_json_atomically(args.out, table)
     print(f"{args.out}: {len(table)} training phrasings, {sum(map(len, table.values()))} paraphrases")
 
