@@ -30,8 +30,8 @@ import re
 import torch
 
 from lerobot_awm import AWMVLAPolicy
-from lerobot_awm.envs.metaworld.paraphrases import paraphrase_table
-from lerobot_awm.envs.metaworld.tasks import SUITE, TASKS
+from lerobot_awm.envs.metaworld.paraphrases import goal_choice_tasks, paraphrase_table
+from lerobot_awm.envs.metaworld.tasks import TASKS
 from lerobot_awm.policy.components.language import InstructionEmbedder, pool_instruction
 from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
 from lerobot_awm.tools.instruction_pooling import margins
@@ -100,11 +100,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.nearest:
         try:
-            names = SUITE.resolve_tasks(args.nearest)
+            names = goal_choice_tasks(args.nearest)
         except ValueError as error:
             raise SystemExit(f"--nearest: {error}") from None
-        if any(TASKS[name].goal_choice is None for name in names):
-            raise SystemExit(f"--nearest: expected a task set or goal-choice tasks, got {args.nearest!r}")
         print("nearest task of each held-out phrasing, by the mean pooling:")
         print_nearest(InstructionEmbedder(None), None, names)
         if args.policy:

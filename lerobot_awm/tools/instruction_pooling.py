@@ -26,8 +26,8 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
-from lerobot_awm.envs.metaworld.paraphrases import paraphrase_table
-from lerobot_awm.envs.metaworld.tasks import SUITE, TASKS
+from lerobot_awm.envs.metaworld.paraphrases import goal_choice_tasks, paraphrase_table
+from lerobot_awm.envs.metaworld.tasks import TASKS
 from lerobot_awm.policy.components.language import InstructionEmbedder
 from lerobot_awm.policy.components.vl_encoder import InstructionFiLM
 from lerobot_awm.policy.instruction_augmentation import InstructionAugmenter
@@ -101,10 +101,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--lexicon", action="store_true", help="the paraphrase table built with its lexicon")
     args = parser.parse_args(argv)
     try:
-        names = SUITE.resolve_tasks(args.tasks)
+        names = goal_choice_tasks(args.tasks)
     except ValueError as error:
         raise SystemExit(f"--tasks: {error}") from None
-    if len(names) < 2 or any(TASKS[name].goal_choice is None for name in names):
+    if len(names) < 2:
         raise SystemExit(f"--tasks: expected a suite or at least two goal-choice tasks, got {args.tasks!r}")
     table = paraphrase_table(names, args.lexicon)
     fitted = {task: [s for s in options if args.choose_on not in s] for task, options in table.items()}

@@ -150,16 +150,30 @@ def paraphrases(task: str, lexicon: bool = False) -> list[str]:
     return [s for i, s in enumerate(kept) if i in chosen]
 
 
-def paraphrase_table(task_names: list[str], lexicon: bool = False) -> dict[str, list[str]]:
-    """{training phrasing: paraphrases} over goal-choice tasks; a phrasing two tasks share (reach and
-    reach-table) gets both tasks' paraphrases, which name the same colour."""
-    table: dict[str, list[str]] = {}
+def check_goal_choice(task_names: list[str]) -> None:
+    """A ValueError naming the first of `task_names` that is not a goal-choice task."""
     for task in task_names:
         if TASKS[task].goal_choice is None:
             raise ValueError(
                 f"paraphrases: {task!r} is not a goal-choice task (expected one of "
                 f"{sorted(t for t, spec in TASKS.items() if spec.goal_choice)})"
             )
+
+
+def goal_choice_tasks(spec: str) -> list[str]:
+    """The tasks of `spec` (a task set such as goal-choice6, or comma-separated tasks), all goal-choice ones;
+    the tools that take such a spec share this check."""
+    names = SUITE.resolve_tasks(spec)
+    check_goal_choice(names)
+    return names
+
+
+def paraphrase_table(task_names: list[str], lexicon: bool = False) -> dict[str, list[str]]:
+    """{training phrasing: paraphrases} over goal-choice tasks; a phrasing two tasks share (reach and
+    reach-table) gets both tasks' paraphrases, which name the same colour."""
+    check_goal_choice(task_names)
+    table: dict[str, list[str]] = {}
+    for task in task_names:
         sentences = paraphrases(task, lexicon)
         for phrasing in TASKS[task].train_instructions:
             table[phrasing] = list(dict.fromkeys([*table.get(phrasing, []), *sentences]))
@@ -176,7 +190,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--lexicon", action="store_true", help="fill the object and verbs from LEXICON")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
-    table = paraphrase_table(SUITE.resolve_tasks(args.tasks), args.lexicon)
+    try:
+        table = paraphrase_table(goal_choice_tasks(args.tasks), args.lexicon)
+    except ValueError as error:
+        raise SystemExit(f"--tasks: {error}") from None
     write_json_atomically(args.out, table)
     print(f"{args.out}: {len(table)} training phrasings, {sum(map(len, table.values()))} paraphrases")
 
