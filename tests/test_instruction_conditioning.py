@@ -16,7 +16,7 @@ def test_film_is_the_identity_at_initialisation_and_pools_the_mean_of_the_valid_
     camera_tokens = torch.randn(2, 5, 4)  # (B, Nv, D)
     language = torch.randn(2, 3, 6)  # (B, T, E)
     mask = torch.tensor([[True, True, False], [True, True, True]])
-    assert torch.equal(film(camera_tokens, language, mask), camera_tokens)
+    assert torch.equal(film(camera_tokens, film.pool(language, mask)), camera_tokens)
     expected = torch.stack([language[0, :2].mean(0), language[1].mean(0)])
     torch.testing.assert_close(film.pool(language, mask), expected)
 
@@ -31,11 +31,14 @@ def test_a_trained_film_makes_the_camera_tokens_depend_on_the_words_and_never_on
     camera_tokens = torch.randn(1, 5, 4)
     blue, green = torch.randn(1, 3, 6), torch.randn(1, 3, 6)
     mask = torch.tensor([[True, True, False]])
-    told_blue = film(camera_tokens, blue, mask)
-    assert not torch.allclose(told_blue, film(camera_tokens, green, mask))
+    def told(words):
+        return film(camera_tokens, film.pool(words, mask))
+
+    told_blue = told(blue)
+    assert not torch.allclose(told_blue, told(green))
     padded_differently = blue.clone()
     padded_differently[0, 2] = 100.0  # a padding position: masked out
-    torch.testing.assert_close(film(camera_tokens, padded_differently, mask), told_blue)
+    torch.testing.assert_close(told(padded_differently), told_blue)
 
 
 def trained_one_step(**overrides):

@@ -61,6 +61,18 @@ def test_a_batch_of_one_goal_has_nothing_to_contrast(paraphrase_file):
     assert torch.isfinite(loss)
 
 
+def test_film_and_the_contrast_read_one_pooling_per_training_pass(paraphrase_file):
+    """The context layers cost as much as half the DiT; FiLM and L_words share one pass of them."""
+    policy = contrast_policy(paraphrase_file, instruction_film_layers=1)
+    passes = []
+    policy.model.vl_encoder.instruction_film.context[0].register_forward_hook(lambda *_: passes.append(1))
+    batch = training_batch(policy.config)
+    batch["task"] = [BLUE[0], GREEN[0], BLUE[1], GREEN[1]]
+    _, info = policy.forward(batch)
+    assert len(passes) == 1
+    assert info["loss_words"] > 0
+
+
 def test_the_contrast_trains_the_pooling_to_tell_the_goals_apart(paraphrase_file):
     """Only the pooling's keys and query are stepped; FiLM's output layer stays at its zero start, so the
     action loss sends them no gradient and whatever they learn comes from L_words. The pooled vectors of one

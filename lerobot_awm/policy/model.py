@@ -124,7 +124,7 @@ class AWMVLAModel(nn.Module):
             else None
         )
         self.instruction_contrast = (
-            InstructionContrastObjective(self.vl_encoder.instruction_film.pool)
+            InstructionContrastObjective()
             if config.instruction_contrast_weight > 0
             else None
         )
@@ -206,7 +206,10 @@ class AWMVLAModel(nn.Module):
         if self.training and cfg.instruction_paraphrases:
             observation = replace(observation, instructions=self._augmenter()(observation.instructions))
         language = self._language(observation)
-        context = self.vl_encoder(observation.current.images, *language)  # (B, Q, D)
+        instruction = (
+            self.vl_encoder.pool_instruction(*language) if self.instruction_contrast else None
+        )  # (B, E), shared by FiLM and L_words
+        context = self.vl_encoder(observation.current.images, *language, instruction=instruction)  # (B, Q, D)
         targets = None if action_free else read_actions(batch, cfg, observation.batch_size)
         shape = (observation.batch_size, cfg.chunk_size, cfg.action_feature.shape[0])
         noised = self.flow_matching.noise(targets, shape, observation.state.device)
@@ -214,7 +217,7 @@ class AWMVLAModel(nn.Module):
 
         future_view = self.encode_target(observation.future, language) if cfg.uses_alignment_target else None
         step = TrainingPass(
-            batch, observation, noised, language, goal_ids, dit,
+            batch, observation, noised, language, instruction, goal_ids, dit,
             lambda frames: self.encode_target(frames, language), future_view,
         )
         objectives = [self.global_alignment, self.object_alignment]

@@ -72,6 +72,7 @@ class TrainingPass:
     observation: Observation
     noised: NoisedActions
     language: tuple[Tensor, Tensor]  # (B, T, E), (B, T): every sample's instruction tokens, before dropout
+    instruction: Tensor | None  # (B, E) the online encoder's FiLM pooling of them, when L_words reads it
     goal_ids: Tensor | None  # (B,) equal where two instructions name the same goal (paraphrase table)
     dit: DiTOutput
     encode_target: Callable[[Frames], TargetView]  # the target g on any frames
@@ -322,12 +323,8 @@ class InstructionContrastObjective(nn.Module):
 
     name = "words"
 
-    def __init__(self, pool: Callable[[Tensor, Tensor], Tensor]):
-        super().__init__()
-        self.pool = pool  # InstructionFiLM.pool, called, not owned (its weights belong to the encoder)
-
     def forward(self, step: TrainingPass) -> ObjectiveOutput:
-        pooled = F.normalize(self.pool(*step.language), dim=-1)  # (B, E)
+        pooled = F.normalize(step.instruction, dim=-1)  # (B, E)
         goals = step.goal_ids.to(pooled.device)  # (B,)
         others = ~torch.eye(len(goals), dtype=torch.bool, device=pooled.device)  # (B, B)
         positive = (goals[:, None] == goals[None, :]) & others  # (B, B)

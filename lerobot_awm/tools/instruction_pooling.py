@@ -41,7 +41,7 @@ BATCH_SIZE = 32
 class TrainingPassOfWords:
     """What `InstructionContrastObjective` reads of a training pass."""
 
-    language: tuple[Tensor, Tensor]  # (B, T, E), (B, T)
+    instruction: Tensor  # (B, E) the FiLM's pooling
     goal_ids: Tensor  # (B,)
 
 
@@ -54,13 +54,13 @@ def fit_pooling(
     torch.manual_seed(seed)
     draw = random.Random(seed)
     film = InstructionFiLM(embedder.embed_dim, 1, context_layers=context_layers)
-    objective = InstructionContrastObjective(film.pool)
+    objective = InstructionContrastObjective()
     pooling = [p for name, p in film.named_parameters() if not name.startswith("to_scale_shift")]
     optimizer = torch.optim.AdamW(pooling, lr=learning_rate)
     for _ in range(steps):
         tasks = [draw.choice(instructions) for _ in range(BATCH_SIZE)]
         words = embedder(augmenter(tasks), torch.device("cpu"))
-        loss = objective(TrainingPassOfWords(words, augmenter.goal_ids(tasks))).loss
+        loss = objective(TrainingPassOfWords(film.pool(*words), augmenter.goal_ids(tasks))).loss
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

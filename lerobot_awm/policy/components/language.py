@@ -18,7 +18,10 @@ from torch import Tensor
 logger = logging.getLogger(__name__)
 
 MAX_INSTRUCTION_TOKENS = 32  # word pieces kept per instruction, [CLS] and [SEP] included
-CACHE_SIZE = 4096  # distinct instructions whose embeddings stay in memory (LRU)
+# Distinct instructions whose embeddings stay in memory (LRU), about 25 KB each. Sized to hold a whole
+# paraphrase table (goal-choice6's has 5676 sentences, 14580 with the lexicon): a table larger than the cache
+# is drawn from uniformly, so most draws would miss and rerun the encoder.
+CACHE_SIZE = 16384
 
 
 def default_language_model_path() -> str:

@@ -66,9 +66,9 @@ class InstructionFiLM(nn.Module):
         contextual = self._contextual(language, language_mask)  # (B, T, E)
         return (self._weights(contextual, language_mask).unsqueeze(-1) * contextual).sum(dim=1)
 
-    def forward(self, camera_tokens: Tensor, language: Tensor, language_mask: Tensor) -> Tensor:
-        """camera_tokens: (B, Nv, D) -> (B, Nv, D) modulated by the instruction."""
-        scale, shift = self.to_scale_shift(self.pool(language, language_mask)).unsqueeze(1).chunk(2, dim=-1)
+    def forward(self, camera_tokens: Tensor, instruction: Tensor) -> Tensor:
+        """camera_tokens: (B, Nv, D), instruction: (B, E) `pool`'s vector -> (B, Nv, D) modulated by it."""
+        scale, shift = self.to_scale_shift(instruction).unsqueeze(1).chunk(2, dim=-1)
         return camera_tokens * (1.0 + scale) + shift  # scale, shift: (B, 1, D)
 
 
@@ -95,10 +95,16 @@ class VisionLanguageEncoder(nn.Module):
         )
         self.out_norm = nn.LayerNorm(dim)
 
+    def pool_instruction(self, language: Tensor, language_mask: Tensor) -> Tensor:
+        """(B, T, E), (B, T) -> (B, E): the FiLM's pooling of each instruction (needs `instruction_film`)."""
+        return self.instruction_film.pool(language, language_mask)
+
     def forward(self, images: dict[str, Tensor], language: Tensor, language_mask: Tensor,
-                return_camera_tokens: bool = False) -> Tensor | tuple[Tensor, Tensor]:
+                return_camera_tokens: bool = False, instruction: Tensor | None = None,
+                ) -> Tensor | tuple[Tensor, Tensor]:
         """images: key -> (B, 3, H, W); language: (B, T, E) frozen token embeddings; language_mask: (B, T)
-        valid.
+        valid; instruction: (B, E) `pool_instruction` of this encoder, when the caller computed it already
+        (training shares it with L_words: its context layers cost as much as half the DiT).
 
         Returns (B, num_queries, D), and with `return_camera_tokens` also the camera tokens (B, Nv, D), before
         the instruction modulates them (they embed the frame alone).
@@ -106,7 +112,9 @@ class VisionLanguageEncoder(nn.Module):
         camera_tokens = self.cameras(images)  # (B, Nv, D)
         vision_tokens = camera_tokens
         if self.instruction_film is not None:
-            vision_tokens = self.instruction_film(vision_tokens, language, language_mask)
+            if instruction is None:
+                instruction = self.pool_instruction(language, language_mask)
+            vision_tokens = self.instruction_film(vision_tokens, instruction)
         vision_tokens = vision_tokens + self.modality_embed[0]
         language_tokens = self.language_proj(language) + self.modality_embed[1]  # (B, T, D)
         tokens = torch.cat([vision_tokens, language_tokens], dim=1)  # (B, Nv + T, D)
