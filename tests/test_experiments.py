@@ -324,6 +324,12 @@ def test_a_row_with_a_retired_or_unknown_option_is_refused_before_anything_runs(
         ),
         (Row("a", "diffusion", ("--policy.normalization_mapping.VISUAL=MEAN_STD",)), []),  # the first name
         (Row("a", "no_such_policy"), ["row 'a': 'no_such_policy' is not a LeRobot policy type"]),
+        (  # a placeholder the runner no longer fills
+            Row("a", "awm_vla", ("--policy.instruction_paraphrases={paraphrases_lexicon}",)),
+            ["row 'a': {paraphrases_lexicon} in --policy.instruction_paraphrases={paraphrases_lexicon} was "
+             "retired; the last version that had it is commit 165cd56; check that commit out to rerun "
+             "this row"],
+        ),
     ],
 )
 def test_policy_options_are_checked_against_the_rows_policy_config(row, errors):
@@ -466,20 +472,16 @@ def test_a_paraphrase_row_trains_on_the_table_the_runner_builds_once_for_its_dat
                "render_size": 32}]
     rows = [{"name": "awm", "policy": "awm_vla"},
             {"name": "awm_paraphrases", "policy": "awm_vla",
-             "flags": ["--policy.instruction_paraphrases={paraphrases}"]},
-            {"name": "awm_lexicon", "policy": "awm_vla",
-             "flags": ["--policy.instruction_paraphrases={paraphrases_lexicon}"]}]
+             "flags": ["--policy.instruction_paraphrases={paraphrases}"]}]
     clis = FakeCLIs()
     experiment = runner(tmp_path, clis, rows=rows, datasets=choice, seeds=[0, 1], budgets=[2])
     experiment.run()
     builds = [c for c in clis.calls if c[1:3] == ["-m", "lerobot_awm.envs.metaworld.paraphrases"]]
-    assert len(builds) == 2 and ["--lexicon" in c for c in builds] == [False, True]  # each built once
+    assert len(builds) == 1  # deterministic: built once, read by every seed
     trains = [c for c in clis.calls if c[0].endswith("lerobot-train")]
     flags = [f for c in trains for f in c if f.startswith("--policy.instruction_paraphrases=")]
-    assert len(trains) == 6 and len(flags) == 4
-    files = [Path(f.partition("=")[2]) for f in flags]
-    assert [f.name.endswith("_lexicon.json") for f in files] == [False, True, False, True]
-    table = json.loads(files[0].read_text())
+    assert len(trains) == 4 and len(flags) == 2
+    table = json.loads(Path(flags[0].partition("=")[2]).read_text())
     assert set(table) == {*TASKS["reach-table-blue"].train_instructions,
                           *TASKS["reach-table-green"].train_instructions}
     # The results keep the placeholder, which names the same table on any machine.

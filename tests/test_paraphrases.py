@@ -2,7 +2,6 @@
 held-out phrasing, and the policy draws them in training only."""
 
 import json
-import random
 import re
 
 import pytest
@@ -10,9 +9,7 @@ import torch
 from policy_helpers import tiny_policy, training_batch
 
 from lerobot_awm.envs.metaworld.paraphrases import (
-    MAX_PARAPHRASES,
     MIN_WORD_DISTANCE,
-    actions,
     main,
     near_any,
     paraphrase_table,
@@ -29,27 +26,18 @@ GOAL_CHOICE = [name for name, task in TASKS.items() if task.goal_choice]
 def test_no_paraphrase_is_a_heldout_phrasing_or_close_to_one():
     heldout_texts = {h for name in GOAL_CHOICE for h in TASKS[name].heldout_instructions}
     heldout = [words(h) for h in heldout_texts]
-    generated = [s for name in GOAL_CHOICE for lexicon in (False, True) for s in paraphrases(name, lexicon)]
-    assert len(generated) > 20_000 and not set(generated) & heldout_texts
-    sample = random.Random(0).sample(generated, 2000)  # the full set, pair by pair, is minutes of Python
-    closest = min((word_distance(words(s), h), s, h) for s in sample for h in heldout)
+    generated = {s for name in GOAL_CHOICE for s in paraphrases(name)}
+    assert len(generated) > 1000 and not generated & heldout_texts
+    closest = min((word_distance(words(s), h), s, h) for s in generated for h in heldout)
     assert closest[0] >= MIN_WORD_DISTANCE, closest
     assert word_distance(words("reach the blue goal"), words("reach the green goal")) == 1  # counts words
     assert word_distance(words("take the puck"), words("take puck and lift")) == 3
 
 
-def test_the_lexicon_fills_in_other_names_and_nothing_near_a_heldout_phrasing_survives():
-    """With the lexicon every action also takes the object's hypernym ("disc") and push's hyponyms
-    ("nudge"); without it each field keeps its first word. A sentence the lexicon builds within
-    MIN_WORD_DISTANCE words of a held-out phrasing is dropped: "grab the puck and set it at the blue dot"
-    would be 2 words from "take the puck and set it at the blue dot"."""
-    plain, filled = actions("push", lexicon=False), actions("push", lexicon=True)
-    assert "push the puck to {goal}" in plain and not any("disc" in a or "nudge" in a for a in plain)
-    assert {"nudge the disc to {goal}", "shove the hockey puck onto {goal}"} <= set(filled)
-    assert "grab the disk and lay it on {goal}" in actions("pick-place", lexicon=True)
-    assert all(words(s).count("puck") == 1 for s in paraphrases("push-blue"))
-    push = paraphrases("push-blue", lexicon=True)
-    assert len(push) == MAX_PARAPHRASES and any("nudge the disc" in s for s in push)
+def test_the_filter_that_drops_sentences_near_a_heldout_phrasing_agrees_with_the_full_distance():
+    """The generator drops any sentence within MIN_WORD_DISTANCE words of a held-out phrasing, through a
+    cheap bound before the distance: "grab the puck and set it at the blue dot" would be 2 words from
+    "take the puck and set it at the blue dot"."""
     heldout = [words(h) for name in GOAL_CHOICE for h in TASKS[name].heldout_instructions]
     for sentence in ["grab the puck and set it at the blue dot", "take the puck and set it at the green goal",
                      "nudge the disc to the blue goal", *(" ".join(h) for h in heldout[:3])]:

@@ -19,10 +19,8 @@ DIAGNOSE_FIRST_SEED = 100_000  # recorder seeds of the held-out episodes: beyond
 DIAGNOSE_FRAMES = 256
 OUTCOMES_FILE = "outcomes.jsonl"  # per-episode outcomes the suites' envs append (lerobot_awm.envs.outcomes)
 # In a row's flags, the paraphrase file the runner builds for the dataset's goal-choice tasks (a path that
-# depends on the work directory cannot be written into a committed experiment file), without and with the
-# generator's lexicon.
+# depends on the work directory cannot be written into a committed experiment file).
 PARAPHRASES = "{paraphrases}"
-PARAPHRASES_LEXICON = "{paraphrases_lexicon}"
 
 
 def slug(text: str) -> str:
@@ -89,7 +87,7 @@ def record_command(bin_dir: Path, dataset: Dataset, episodes: int, root: Path, h
     ]
 
 
-def paraphrases_command(bin_dir: Path, dataset: Dataset, out: Path, lexicon: bool = False) -> list[str]:
+def paraphrases_command(bin_dir: Path, dataset: Dataset, out: Path) -> list[str]:
     """The paraphrase table of `dataset`'s goal-choice tasks (`lerobot_awm.envs.metaworld.paraphrases`)."""
     suite, _, tasks = dataset.suite_spec.partition(":")
     if suite != "metaworld" or not tasks:
@@ -98,7 +96,7 @@ def paraphrases_command(bin_dir: Path, dataset: Dataset, out: Path, lexicon: boo
             f"suite_spec {dataset.suite_spec!r}: expected metaworld:<task set or tasks>"
         )
     return [str(bin_dir / "python"), "-m", "lerobot_awm.envs.metaworld.paraphrases", "--tasks", tasks,
-            *(["--lexicon"] if lexicon else []), "--out", str(out)]
+            "--out", str(out)]
 
 
 def train_command(
@@ -109,13 +107,11 @@ def train_command(
     data_root: Path,
     seed: int,
     train_dir: Path,
-    paraphrases: dict[str, Path] | None = None,
+    paraphrases: Path | None = None,
 ) -> list[str]:
     """One training run to the largest budget, with a checkpoint at every budget (`paraphrases`: the file
-    that replaces each placeholder, PARAPHRASES or PARAPHRASES_LEXICON, in the row's flags)."""
-    flags = list(row.flags)
-    for placeholder, path in (paraphrases or {}).items():
-        flags = [flag.replace(placeholder, str(path)) for flag in flags]
+    that replaces PARAPHRASES in the row's flags)."""
+    flags = [flag.replace(PARAPHRASES, str(paraphrases)) if paraphrases else flag for flag in row.flags]
     return [
         str(bin_dir / "lerobot-train"),
         f"--policy.type={row.policy}",

@@ -21,6 +21,8 @@ from lerobot_awm.policy.config_schema import RETIRED_OPTIONS, RETIRED_VALUES
 # Policy type -> (option -> last version, (option, value) -> last version): only the plugin's own policy
 # keeps a record of what it retired; other policies' options are checked against their config alone.
 RETIRED = {"awm_vla": (RETIRED_OPTIONS, RETIRED_VALUES)}
+# Placeholders the runner once filled in a row's flags -> the last commit that filled them.
+RETIRED_PLACEHOLDERS = {"{paraphrases_lexicon}": "commit 165cd56"}
 
 
 def _policy_settings(row: Row) -> Iterator[tuple[str, str, str]]:
@@ -52,7 +54,13 @@ def option_errors(row: Row) -> list[str]:
     except KeyError:
         return [f"row {row.name!r}: {row.policy!r} is not a LeRobot policy type"]
     retired_options, retired_values = RETIRED.get(row.policy, ({}, {}))
-    errors = []
+    errors = [
+        f"row {row.name!r}: {placeholder} in {flag} was retired; the last version that had it is {version}; "
+        "check that commit out to rerun this row"
+        for flag in row.flags
+        for placeholder, version in RETIRED_PLACEHOLDERS.items()
+        if placeholder in flag
+    ]
     # A retired option is named as such even while it is still a field (removed from the config later).
     for setting, name, value in _policy_settings(row):
         if name in retired_options:

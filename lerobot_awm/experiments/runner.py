@@ -23,7 +23,6 @@ from lerobot_awm.envs.outcomes import read_instructions, read_other_task
 from lerobot_awm.experiments.commands import (
     OUTCOMES_FILE,
     PARAPHRASES,
-    PARAPHRASES_LEXICON,
     checkpoint_dir,
     data_path,
     diagnose_command,
@@ -234,12 +233,11 @@ class ExperimentRunner:
             self.execute(command, root.parent / f"{root.name}.log")  # the name may hold a dot (dart0.5)
         return root
 
-    def paraphrase_file(self, dataset: Dataset, lexicon: bool) -> Path:
+    def paraphrase_file(self, dataset: Dataset) -> Path:
         """The paraphrase table of `dataset`'s goal-choice tasks, built on first use (it is deterministic)."""
-        name = f"{slug(dataset.key)}_paraphrases{'_lexicon' if lexicon else ''}.json"
-        path = self.work_dir / "data" / name
+        path = self.work_dir / "data" / f"{slug(dataset.key)}_paraphrases.json"
         if not path.is_file():
-            self.execute(paraphrases_command(self.bin_dir, dataset, path, lexicon), path.with_suffix(".log"))
+            self.execute(paraphrases_command(self.bin_dir, dataset, path), path.with_suffix(".log"))
         return path
 
     def train(self, row: Row, dataset: Dataset, data_root: Path, seed: int, train_dir: Path) -> dict:
@@ -254,11 +252,7 @@ class ExperimentRunner:
         self.log(f"== train {row.name} on {dataset.suite_spec}, seed {seed}, {steps} steps")
         load = os.getloadavg()[0]
         log_file = train_dir.parent / "train.log"
-        paraphrases = {
-            placeholder: self.paraphrase_file(dataset, lexicon)
-            for placeholder, lexicon in ((PARAPHRASES, False), (PARAPHRASES_LEXICON, True))
-            if any(placeholder in flag for flag in row.flags)
-        }
+        paraphrases = self.paraphrase_file(dataset) if any(PARAPHRASES in f for f in row.flags) else None
         command = train_command(
             self.experiment, self.bin_dir, row, dataset, data_root, seed, train_dir, paraphrases
         )

@@ -1,8 +1,7 @@
 """Fit FiLM's instruction pooling with L_words alone, and score where new sentences land.
 
     HF_HUB_OFFLINE=1 python -m lerobot_awm.tools.instruction_pooling \
-        [--tasks reach-table-blue,reach-table-green] [--context-layers 0,1] [--steps 1500] [--seeds 0] \
-        [--lexicon]
+        [--tasks reach-table-blue,reach-table-green] [--context-layers 0,1] [--steps 1500] [--seeds 0]
 
 A closed-loop run of a pooling design takes an hour on this CPU; this takes a minute for a pair (about five
 for goal-choice6), because the pooling is all that L_words trains. It fits `InstructionFiLM`'s pooling (keys,
@@ -98,7 +97,6 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=1500, help="batches of 32, as in training")
     parser.add_argument("--seeds", default="0", help="comma-separated seeds")
     parser.add_argument("--choose-on", default="rather than", help="paraphrases with this text are left out")
-    parser.add_argument("--lexicon", action="store_true", help="the paraphrase table built with its lexicon")
     args = parser.parse_args(argv)
     try:
         names = goal_choice_tasks(args.tasks)
@@ -106,7 +104,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"--tasks: {error}") from None
     if len(names) < 2:
         raise SystemExit(f"--tasks: expected a suite or at least two goal-choice tasks, got {args.tasks!r}")
-    table = paraphrase_table(names, args.lexicon)
+    table = paraphrase_table(names)
     fitted = {task: [s for s in options if args.choose_on not in s] for task, options in table.items()}
     # Every phrasing of one task maps to the same paraphrases, so its first phrasing's entry is the task's.
     first_phrasings = [TASKS[name].train_instructions[0] for name in names]

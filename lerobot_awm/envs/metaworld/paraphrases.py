@@ -1,13 +1,11 @@
 """Paraphrases of the goal-choice tasks' training instructions, for instruction augmentation in training.
 
 With 5 phrasings per task a policy can learn the sentences instead of the one word that names the goal; the
-sentences built here vary the verb, the object's and the goal's nouns, the word order and add negations ("not
-the green one") while keeping the colour that decides the goal. With `--lexicon` the object's names and the
-action verbs also range over a lexicon (`LEXICON`), so that the policy hears other words a new instruction
-may use for them. Any sentence within `MIN_WORD_DISTANCE` words of a held-out phrasing is dropped, so that
-those stay new (`tests/test_paraphrases.py` checks it).
+sentences built here vary the verb, the goal's noun, the word order and add negations ("not the green one")
+while keeping the colour that decides the goal. Any sentence within `MIN_WORD_DISTANCE` words of a held-out
+phrasing is dropped, so that those stay new (`tests/test_paraphrases.py` checks it).
 
-    python -m lerobot_awm.envs.metaworld.paraphrases --tasks goal-choice6 [--lexicon] --out paraphrases.json
+    python -m lerobot_awm.envs.metaworld.paraphrases --tasks goal-choice6 --out paraphrases.json
 
 writes `{training phrasing: [paraphrases]}`, the file `--policy.instruction_paraphrases` reads.
 """
@@ -17,31 +15,16 @@ from __future__ import annotations
 import argparse
 import functools
 import itertools
-import random
 import re
-import string
 from pathlib import Path
 
 from lerobot_awm.envs.metaworld.tasks import GOAL_COLOURS, SUITE, TASKS
 from lerobot_awm.utils.files import write_json_atomically
 
 MIN_WORD_DISTANCE = 3  # every paraphrase differs from every held-out phrasing in at least this many words
-MAX_PARAPHRASES = 3000  # per task: a fixed sample of the lexicon's 13416 push sentences keeps the table small
 
 GOAL_NOUNS = ("goal", "target", "marker", "spot", "mark", "point")
-# Other words for the object and the actions, from WordNet 3.0 (Debian's wordnet-base): a sense's synonyms,
-# the object's hypernym (what else it is called) and an action's one-word hyponyms (ways of doing it). Each
-# is the sense the scene means; none was chosen by word.
-LEXICON = {
-    "object": ("puck", "hockey puck", "disk", "disc"),  # puck.n.02 and its hypernym disk.n.02
-    "push": (  # push.v.01 and its hyponyms
-        "push", "force", "nudge", "prod", "press", "repel", "drive", "repulse", "shove", "jerk", "flick",
-        "jostle", "nose", "obtrude", "thrust", "jam", "stuff", "squeeze", "topple", "tumble", "tip",
-    ),
-    "put": ("put", "set", "place", "pose", "position", "lay"),  # put.v.01
-}
-# How each family's action is said; `{goal}` is the goal's noun phrase, the other fields take LEXICON's first
-# word, or each of its words with the lexicon.
+# How each family's action is said; `{goal}` is the goal's noun phrase.
 ACTIONS = {
     "reach": (
         "reach {goal}",
@@ -56,20 +39,20 @@ ACTIONS = {
         "make your way to {goal}",
     ),
     "push": (
-        "{push} the {object} to {goal}",
-        "send the {object} to {goal}",
-        "shove the {object} onto {goal}",
-        "move the {object} to {goal} by pushing",
-        "push the {object} all the way to {goal}",
-        "roll the {object} to {goal}",
+        "push the puck to {goal}",
+        "send the puck to {goal}",
+        "shove the puck onto {goal}",
+        "move the puck to {goal} by pushing",
+        "push the puck all the way to {goal}",
+        "roll the puck to {goal}",
     ),
     "pick-place": (
-        "pick up the {object} and place it at {goal}",
-        "grab the {object} and {put} it on {goal}",
-        "lift the {object} and drop it at {goal}",
-        "pick the {object} up and carry it to {goal}",
-        "lift the {object} and bring it to {goal}",
-        "pick the {object} up and put it down on {goal}",
+        "pick up the puck and place it at {goal}",
+        "grab the puck and put it on {goal}",
+        "lift the puck and drop it at {goal}",
+        "pick the puck up and carry it to {goal}",
+        "lift the puck and bring it to {goal}",
+        "pick the puck up and put it down on {goal}",
     ),
 }
 # The goal's noun phrase: c is the named colour, o the other one, n a noun.
@@ -119,35 +102,20 @@ def near_any(sentence: list[str], others: list[list[str]]) -> bool:
     )
 
 
-def actions(family_name: str, lexicon: bool) -> list[str]:
-    """A family's ACTIONS with their LEXICON fields filled (in every way, with `lexicon`), `{goal}` left."""
-    vocabulary = LEXICON if lexicon else {name: options[:1] for name, options in LEXICON.items()}
-    filled = []
-    for template in ACTIONS[family_name]:
-        fields = [name for _, name, _, _ in string.Formatter().parse(template) if name and name != "goal"]
-        for values in itertools.product(*(vocabulary[name] for name in fields)):
-            filled.append(template.format(goal="{goal}", **dict(zip(fields, values, strict=True))))
-    return list(dict.fromkeys(filled))
-
-
 @functools.cache
-def paraphrases(task: str, lexicon: bool = False) -> list[str]:
-    """The paraphrases of goal-choice task `task` in a fixed order: none near a held-out phrasing of any
-    goal-choice task, and at most MAX_PARAPHRASES of them (a sample seeded by the task's name)."""
+def paraphrases(task: str) -> list[str]:
+    """The paraphrases of goal-choice task `task` in a fixed order, none near a held-out phrasing of any
+    goal-choice task (cached: the check is a second per task)."""
     colour = TASKS[task].goal_choice
     other = next(c for c in GOAL_COLOURS if c != colour)
     held_out = [words(h) for spec in TASKS.values() if spec.goal_choice for h in spec.heldout_instructions]
     sentences = (
         frame.format(action=action.format(goal=phrase.format(c=colour, o=other, n=noun)), o=other, n=noun)
         for action, phrase, noun, frame in itertools.product(
-            actions(family(task), lexicon), GOAL_PHRASES, GOAL_NOUNS, FRAMES
+            ACTIONS[family(task)], GOAL_PHRASES, GOAL_NOUNS, FRAMES
         )
     )
-    kept = [s for s in dict.fromkeys(sentences) if not near_any(words(s), held_out)]  # distinct, in order
-    if len(kept) <= MAX_PARAPHRASES:
-        return kept
-    chosen = set(random.Random(task).sample(range(len(kept)), MAX_PARAPHRASES))
-    return [s for i, s in enumerate(kept) if i in chosen]
+    return [s for s in dict.fromkeys(sentences) if not near_any(words(s), held_out)]  # distinct, in order
 
 
 def check_goal_choice(task_names: list[str]) -> None:
@@ -168,13 +136,13 @@ def goal_choice_tasks(spec: str) -> list[str]:
     return names
 
 
-def paraphrase_table(task_names: list[str], lexicon: bool = False) -> dict[str, list[str]]:
+def paraphrase_table(task_names: list[str]) -> dict[str, list[str]]:
     """{training phrasing: paraphrases} over goal-choice tasks; a phrasing two tasks share (reach and
     reach-table) gets both tasks' paraphrases, which name the same colour."""
     check_goal_choice(task_names)
     table: dict[str, list[str]] = {}
     for task in task_names:
-        sentences = paraphrases(task, lexicon)
+        sentences = paraphrases(task)
         for phrasing in TASKS[task].train_instructions:
             table[phrasing] = list(dict.fromkeys([*table.get(phrasing, []), *sentences]))
     return table
@@ -187,11 +155,10 @@ def main(argv: list[str] | None = None) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--tasks", required=True, help="a task set (goal-choice6) or comma-separated tasks")
-    parser.add_argument("--lexicon", action="store_true", help="fill the object and verbs from LEXICON")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     try:
-        table = paraphrase_table(goal_choice_tasks(args.tasks), args.lexicon)
+        table = paraphrase_table(goal_choice_tasks(args.tasks))
     except ValueError as error:
         raise SystemExit(f"--tasks: {error}") from None
     write_json_atomically(args.out, table)

@@ -19,8 +19,8 @@ logger = logging.getLogger(__name__)
 
 MAX_INSTRUCTION_TOKENS = 32  # word pieces kept per instruction, [CLS] and [SEP] included
 # Distinct instructions whose embeddings stay in memory (LRU), about 25 KB each. Sized to hold a whole
-# paraphrase table (goal-choice6's has 5676 sentences, 14580 with the lexicon): a table larger than the cache
-# is drawn from uniformly, so most draws would miss and rerun the encoder.
+# paraphrase table with room to spare (goal-choice6's has 5676 sentences): draws from a table larger than the
+# cache are uniform, so most of them would miss and rerun the encoder.
 CACHE_SIZE = 16384
 
 
