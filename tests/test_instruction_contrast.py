@@ -62,7 +62,7 @@ def test_a_batch_of_one_goal_has_nothing_to_contrast(paraphrase_file):
 
 
 def test_film_and_the_contrast_read_one_pooling_per_training_pass(paraphrase_file):
-    """The context layers cost as much as half the DiT; FiLM and L_words share one pass of them."""
+    """One pass of the context layers costs about a third of the DiT's forward; FiLM and L_words share it."""
     policy = contrast_policy(paraphrase_file, instruction_film_layers=1)
     passes = []
     policy.model.vl_encoder.instruction_film.context[0].register_forward_hook(lambda *_: passes.append(1))

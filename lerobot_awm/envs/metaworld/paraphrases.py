@@ -105,7 +105,7 @@ def near_any(sentence: list[str], others: list[list[str]]) -> bool:
 @functools.cache
 def paraphrases(task: str) -> list[str]:
     """The paraphrases of goal-choice task `task` in a fixed order, none near a held-out phrasing of any
-    goal-choice task (cached: the check is a second per task)."""
+    goal-choice task (cached: the check against every held-out phrasing runs once per task)."""
     colour = TASKS[task].goal_choice
     other = next(c for c in GOAL_COLOURS if c != colour)
     held_out = [words(h) for spec in TASKS.values() if spec.goal_choice for h in spec.heldout_instructions]

@@ -104,7 +104,7 @@ class VisionLanguageEncoder(nn.Module):
                 ) -> Tensor | tuple[Tensor, Tensor]:
         """images: key -> (B, 3, H, W); language: (B, T, E) frozen token embeddings; language_mask: (B, T)
         valid; instruction: (B, E) `pool_instruction` of this encoder, when the caller computed it already
-        (training shares it with L_words: its context layers cost as much as half the DiT).
+        (training shares it with L_words: one pass costs about a third of the DiT's forward).
 
         Returns (B, num_queries, D), and with `return_camera_tokens` also the camera tokens (B, Nv, D), before
         the instruction modulates them (they embed the frame alone).
