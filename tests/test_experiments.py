@@ -23,7 +23,7 @@ from lerobot_awm.envs.metaworld.tasks import TASKS
 from lerobot_awm.envs.suites import parse_suite_spec
 from lerobot_awm.experiments.__main__ import main as experiments_main
 from lerobot_awm.experiments.commands import ENV_TYPES, cli_environment, data_path
-from lerobot_awm.experiments.comparison import against, comparison, pooled
+from lerobot_awm.experiments.comparison import across_suites, against, comparison, pooled
 from lerobot_awm.experiments.goal_choice import instruction_pairs
 from lerobot_awm.experiments.options import option_errors
 from lerobot_awm.experiments.report import markdown, success_matrices, summary
@@ -758,6 +758,40 @@ def test_compare_pools_more_seeds_run_later_as_their_own_experiment(tmp_path, ca
     other_scenes = {**results[1], "experiment": {**results[1]["experiment"], "eval_episodes": 6}}
     with pytest.raises(ValueError, match="has eval_episodes=6, expected 5"):
         pooled([results[0], other_scenes])
+
+
+def test_pool_pools_two_rows_over_suites_each_from_its_own_files(tmp_path, capsys):
+    both, first_only, second_only = (tmp_path / name for name in ("both", "first_only", "second_only"))
+    for directory in (both, first_only, second_only):
+        directory.mkdir()
+    runner(both, FakeCLIs()).run()
+    other_suite = [{"suite_spec": "metaworld:reach", "episodes_per_task": 2, "render_size": 32}]
+    runner(first_only, FakeCLIs(), datasets=other_suite, eval_episodes=3).run(["act"])
+    runner(second_only, FakeCLIs(), datasets=other_suite, eval_episodes=3, name="tiny_awm").run(["awm"])
+    paths = [d / "results" / "tiny.json" for d in (both, first_only, second_only)]
+    results = [json.loads(path.read_text()) for path in paths]
+
+    def budget_mean(matrices, dataset):
+        return np.mean(
+            [matrices[("act", dataset, b)]["all"] - matrices[(second, dataset, b)]["all"] for b in (2, 4)],
+            axis=0,
+        )
+
+    second = "awm"
+    in_one = budget_mean(success_matrices(results[0]), "metaworld:reach,push|2|32px")  # (3, 10)
+    merged, second = against(results[1], results[2], "awm")
+    apart = budget_mean(success_matrices(merged), "metaworld:reach|2|32px")  # (3, 3)
+    expected = summarize(np.concatenate([in_one, apart], axis=1))
+    experiments_main(["pool", "act", "awm", str(paths[0]), f"{paths[1]}+{paths[2]}"])
+    out = capsys.readouterr().out
+    assert "(3 seeds x 13 scenes" in out
+    assert f"pooled: {100 * expected['mean']:+.1f} points" in out
+    assert f"metaworld:reach|2|32px (tiny, budgets [2, 4], 3 scenes): {100 * apart.mean():+.1f}" in out
+    with pytest.raises(ValueError, match="no dataset on which rows 'act' and 'diffusion' are complete"):
+        across_suites([(results[0], "diffusion")], "act")
+    fewer_seeds = {**results[0], "experiment": {**results[0]["experiment"], "seeds": [0, 1]}}
+    with pytest.raises(ValueError, match=r"has seeds=\[0, 1\], expected \[0, 1, 2\]"):
+        across_suites([(results[0], "awm"), (fewer_seeds, "awm")], "act")
 
 
 def test_reporting_a_results_file_whose_dataset_names_a_retired_option_says_which_commit_ran_it(tmp_path):

@@ -1,5 +1,6 @@
 """`run` an experiment (resumable; results, table and chart rewritten after every cell), `report` one,
-`compare` two of its rows, or regenerate a README's `readme` blocks from results files."""
+`compare` two of its rows, `pool` two rows over several suites' results files, or regenerate a README's
+`readme` blocks from results files."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 from pathlib import Path
 
 from lerobot_awm.experiments.chart import chart
-from lerobot_awm.experiments.comparison import against, comparison, pooled
+from lerobot_awm.experiments.comparison import across_suites, against, comparison, pooled
 from lerobot_awm.experiments.readme import readme_section
 from lerobot_awm.experiments.report import markdown
 from lerobot_awm.experiments.runner import ExperimentRunner
@@ -86,6 +87,19 @@ def main(argv: list[str] | None = None) -> None:
         help="read the second row from this results file: the same protocol and seeds on a dataset "
         "recorded from the same scenes in another way (DART noise, or at another commit)",
     )
+    pool = commands.add_parser(
+        "pool", help="one paired difference of two rows pooled over several suites' results files"
+    )
+    pool.add_argument("first", help="row name")
+    pool.add_argument("second", help="row name it is compared against")
+    pool.add_argument(
+        "sources",
+        nargs="+",
+        metavar="RESULTS[+OTHER]",
+        help="a results file holding both rows, or RESULTS+OTHER: the second row read from OTHER, the same "
+        "protocol and seeds on the same scenes (as compare --against)",
+    )
+    pool.add_argument("--out", type=Path, default=None, help="also write the text to this file")
     readme = commands.add_parser("readme", help="regenerate a README's results blocks from results files")
     readme.add_argument("document", type=Path, help="e.g. README.md, with <!-- results: NAME --> blocks")
     readme.add_argument("results", type=Path, nargs="+")
@@ -113,6 +127,18 @@ def main(argv: list[str] | None = None) -> None:
         if args.against is not None:
             results, second = against(results, json.loads(args.against.read_text()), second)
         print(comparison(results, args.first, second))
+    elif args.command == "pool":
+        sources = []
+        for source in args.sources:
+            path, _, other = source.partition("+")
+            results, second = json.loads(Path(path).read_text()), args.second
+            if other:
+                results, second = against(results, json.loads(Path(other).read_text()), second)
+            sources.append((results, second))
+        text = across_suites(sources, args.first)
+        print(text)
+        if args.out is not None:
+            write_text_atomically(args.out, text + "\n")
     elif args.command == "readme":
         document = args.document.read_text()
         for path in args.results:

@@ -3,9 +3,11 @@ protocol's results on other training seeds: the pairs the table's "Δ vs the fir
 
 from __future__ import annotations
 
+import numpy as np
+
 from lerobot_awm.experiments.report import success_matrices
 from lerobot_awm.experiments.spec import Dataset, dataset_from_json
-from lerobot_awm.experiments.stats import METHOD, interval, paired_difference
+from lerobot_awm.experiments.stats import METHOD, interval, paired_difference, summarize
 
 POOLED_PROTOCOL = ("datasets", "budgets", "batch_size", "eval_episodes", "scenes", "instruction_split")
 # `against` pairs the same training seeds on datasets that may be recorded differently.
@@ -118,3 +120,55 @@ def comparison(results: dict, first: str, second: str) -> str:
             f"(per seed {per_seed}; {METHOD})",
         ]
     return "\n".join(lines)
+
+
+def across_suites(sources: list[tuple[dict, str]], first: str) -> str:
+    """Row `first` against a second row pooled over several suites, each from its own results file and
+    protocol: per (seed, scene) the paired difference averaged over the file's budgets, every suite's scenes
+    side by side in one (seeds, scenes) matrix, and one mean and two-way interval over all of them, so that a
+    default is decided once on every suite rather than on each suite's narrower sample.
+
+    sources: (results, name of the second row in them); every file must have run the same training seeds.
+    A scene weighs the same wherever it comes from (a suite with more scenes counts more).
+    """
+    seeds = sources[0][0]["experiment"]["seeds"]
+    columns, lines = [], []
+    for results, second in sources:
+        experiment = results["experiment"]
+        if experiment["seeds"] != seeds:
+            raise ValueError(
+                f"pool: {experiment['name']!r} has seeds={experiment['seeds']!r}, expected {seeds!r} as in "
+                f"{sources[0][0]['experiment']['name']!r}"
+            )
+        matrices = success_matrices(results)
+        budgets = experiment["budgets"]
+        datasets = sorted({d for (row, d, _) in matrices if row == first})
+        complete = [
+            d for d in datasets if all((r, d, b) in matrices for r in (first, second) for b in budgets)
+        ]
+        if not complete:
+            raise ValueError(
+                f"pool: {experiment['name']!r} has no dataset on which rows {first!r} and {second!r} are "
+                f"complete at every budget {budgets}"
+            )
+        for dataset in complete:
+            differences = [
+                matrices[(first, dataset, b)]["all"] - matrices[(second, dataset, b)]["all"] for b in budgets
+            ]  # each (seeds, scenes)
+            difference = np.mean(differences, axis=0)  # (seeds, scenes)
+            columns.append(difference)
+            own = summarize(difference)
+            lines.append(
+                f"  {dataset} ({experiment['name']}, budgets {budgets}, {own['scenes']} scenes): "
+                f"{100 * own['mean']:+.1f} {interval(own)}"
+            )
+    total = summarize(np.concatenate(columns, axis=1))
+    per_seed = ", ".join(f"{100 * v:+.1f}" for v in total["per_seed"])
+    return "\n".join(
+        [
+            f"{first} - the second row, pooled over {len(columns)} suites ({total['seeds']} seeds x "
+            f"{total['scenes']} scenes, each the mean over its file's budgets):",
+            *lines,
+            f"  pooled: {100 * total['mean']:+.1f} points {interval(total)} (per seed {per_seed}; {METHOD})",
+        ]
+    )
