@@ -761,14 +761,17 @@ def test_compare_pools_more_seeds_run_later_as_their_own_experiment(tmp_path, ca
 
 
 def test_pool_pools_two_rows_over_suites_each_from_its_own_files(tmp_path, capsys):
-    both, first_only, second_only = (tmp_path / name for name in ("both", "first_only", "second_only"))
-    for directory in (both, first_only, second_only):
+    names = ("both", "first_only", "second_seed0", "second_seeds12")
+    both, first_only, second_seed0, second_seeds12 = (tmp_path / name for name in names)
+    for directory in (both, first_only, second_seed0, second_seeds12):
         directory.mkdir()
     runner(both, FakeCLIs()).run()
     other_suite = [{"suite_spec": "metaworld:reach", "episodes_per_task": 2, "render_size": 32}]
     runner(first_only, FakeCLIs(), datasets=other_suite, eval_episodes=3).run(["act"])
-    runner(second_only, FakeCLIs(), datasets=other_suite, eval_episodes=3, name="tiny_awm").run(["awm"])
-    paths = [d / "results" / "tiny.json" for d in (both, first_only, second_only)]
+    for directory, seeds in ((second_seed0, [0]), (second_seeds12, [1, 2])):  # one row's seeds in two files
+        second_only = runner(directory, FakeCLIs(), datasets=other_suite, eval_episodes=3, seeds=seeds)
+        second_only.run(["awm"])
+    paths = [d / "results" / "tiny.json" for d in (both, first_only, second_seed0, second_seeds12)]
     results = [json.loads(path.read_text()) for path in paths]
 
     def budget_mean(matrices, dataset):
@@ -779,10 +782,10 @@ def test_pool_pools_two_rows_over_suites_each_from_its_own_files(tmp_path, capsy
 
     second = "awm"
     in_one = budget_mean(success_matrices(results[0]), "metaworld:reach,push|2|32px")  # (3, 10)
-    merged, second = against(results[1], results[2], "awm")
+    merged, second = against(results[1], pooled(results[2:]), "awm")
     apart = budget_mean(success_matrices(merged), "metaworld:reach|2|32px")  # (3, 3)
     expected = summarize(np.concatenate([in_one, apart], axis=1))
-    experiments_main(["pool", "act", "awm", str(paths[0]), f"{paths[1]}+{paths[2]}"])
+    experiments_main(["pool", "act", "awm", str(paths[0]), f"{paths[1]}+{paths[2]}+{paths[3]}"])
     out = capsys.readouterr().out
     assert "(3 seeds x 13 scenes" in out
     assert f"pooled: {100 * expected['mean']:+.1f} points" in out

@@ -95,9 +95,10 @@ def main(argv: list[str] | None = None) -> None:
     pool.add_argument(
         "sources",
         nargs="+",
-        metavar="RESULTS[+OTHER]",
+        metavar="RESULTS[+OTHER...]",
         help="a results file holding both rows, or RESULTS+OTHER: the second row read from OTHER, the same "
-        "protocol and seeds on the same scenes (as compare --against)",
+        "protocol and seeds on the same scenes (as compare --against); RESULTS+OTHER+MORE reads it from "
+        "OTHER and MORE pooled over their disjoint training seeds (as compare --pool)",
     )
     pool.add_argument("--out", type=Path, default=None, help="also write the text to this file")
     readme = commands.add_parser("readme", help="regenerate a README's results blocks from results files")
@@ -130,10 +131,11 @@ def main(argv: list[str] | None = None) -> None:
     elif args.command == "pool":
         sources = []
         for source in args.sources:
-            path, _, other = source.partition("+")
+            path, *others = source.split("+")
             results, second = json.loads(Path(path).read_text()), args.second
-            if other:
-                results, second = against(results, json.loads(Path(other).read_text()), second)
+            if others:
+                other = pooled([json.loads(Path(p).read_text()) for p in others])
+                results, second = against(results, other, second)
             sources.append((results, second))
         text = across_suites(sources, args.first)
         print(text)
