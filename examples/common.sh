@@ -18,7 +18,8 @@ train_policy() {  # policy type, output dir, training seed, extra --policy.* fla
     rm -rf "$dir"
     .venv/bin/lerobot-train --policy.type="$type" "$@" --policy.device=cpu --policy.push_to_hub=false \
         --dataset.repo_id="local/awm_demo_$TASK" --dataset.root="$DATA" --output_dir="$dir" \
-        --steps="$STEPS" --batch_size="$BATCH" --num_workers=2 --save_freq="$STEPS" --log_freq=50 \
+        --steps="$STEPS" --batch_size="$BATCH" --num_workers=2 --save_freq="$STEPS" \
+        --log_freq="${LOG_FREQ:-50}" \
         --wandb.enable=false --seed="$seed"
 }
 

@@ -26,7 +26,10 @@ fi
 echo "== 2/6 lerobot-train --policy.type=awm_vla ($STEPS steps, batch $BATCH; ~$(( STEPS * 35 / 100 / 60 + 1 )) min on 2 cores)"
 start=$SECONDS
 train_policy awm_vla "$OUT/train" 0
+TRAIN_S=$(( SECONDS - start ))
 took training "$start"
+# The budget in steps and in minutes: examples/act_same_minutes.sh gives ACT the same minutes.
+printf '{"steps": %d, "batch": %d, "train_s": %d}\n' "$STEPS" "$BATCH" "$TRAIN_S" > "$OUT/train_budget.json"
 
 # About 2.5 s an episode (the experiment runner's evaluations of 50 scenes took 100-125 s on an idle machine).
 echo "== 3/6 lerobot-eval on $EVAL_EPISODES unseen scenes with held-out phrasings (~$(( EVAL_EPISODES * 25 / 600 + 1 )) min)"
@@ -78,5 +81,6 @@ PYEOF
 echo "checkpoint:  $CHECKPOINT  (lerobot-eval --policy.path=$CHECKPOINT ...)"
 echo "rationales:  $EXPLAIN/rationale_000.png, $EXPLAIN/rationale_000.gif, $OUT/eval/rationales/"
 echo "diagnosis:   $OUT/diagnose.json"
-echo "compare with LeRobot's ACT on the same data and test scenes (3 seeds, 2 suites: hours on 2 cores):"
-echo "  .venv/bin/python -m lerobot_awm.experiments run benchmarks/experiments/button_press_test.json --rows awm_vla,act"
+echo "budget:      $STEPS steps at batch $BATCH, $(( TRAIN_S / 60 )) min $(( TRAIN_S % 60 )) s of training"
+echo "compare with LeRobot's ACT trained for the same minutes on the same data and scenes (~$(( TRAIN_S / 60 + 5 )) min):"
+echo "  bash examples/act_same_minutes.sh"
