@@ -166,7 +166,8 @@ def across_suites(sources: list[tuple[dict, str]], first: str) -> str:
     per_seed = ", ".join(f"{100 * v:+.1f}" for v in total["per_seed"])
     return "\n".join(
         [
-            f"{first} - the second row, pooled over {len(columns)} suites ({total['seeds']} seeds x "
+            f"{first} - the second row, pooled over {len(columns)} suite{'s' * (len(columns) != 1)} "
+            f"({total['seeds']} seeds x "
             f"{total['scenes']} scenes, each the mean over its file's budgets):",
             *lines,
             f"  pooled: {100 * total['mean']:+.1f} points {interval(total)} (per seed {per_seed}; {METHOD})",
