@@ -44,10 +44,11 @@ def pooled(results: list[dict]) -> dict:
     for other in results[1:]:
         experiment = other["experiment"]
         _require_same_protocol(first, other, POOLED_PROTOCOL, "pool")
-        shared = sorted(set(seeds) & set(experiment["seeds"]))
+        # A file may declare seeds it ran for other rows only: what may not repeat is a cell.
+        shared = sorted({cells[key]["seed"] for key in cells.keys() & other["cells"].keys()})
         if shared:
             raise ValueError(f"pool: training seeds {shared} appear in more than one results file")
-        seeds += experiment["seeds"]
+        seeds += [seed for seed in experiment["seeds"] if seed not in seeds]
         own = {row["name"]: row for row in experiment["rows"]}
         rows = {name: row for name, row in rows.items() if own.get(name) == row}
         cells |= other["cells"]
