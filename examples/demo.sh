@@ -3,7 +3,8 @@
 # train awm_vla on it with lerobot-train, evaluate with lerobot-eval on unseen scenes and held-out
 # phrasings (rationales written next to eval_info.json), check and draw the rationales, and measure how much
 # of the future the world model predicts on held-out expert episodes.
-# Knobs (environment variables, examples/common.sh): TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, SIZE, OUT.
+# Knobs (environment variables, examples/common.sh): TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, SIZE, OUT,
+# POLICY_FLAGS (extra --policy.* flags for lerobot-train, e.g. --policy.vision_backbone=efficientnet_lite0).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source examples/common.sh
@@ -25,7 +26,7 @@ fi
 # About 0.35 s a step at batch 32 and 96 px on 2 cores (benchmarks/bench_data_path.py), plus ~30 s of start-up.
 echo "== 2/6 lerobot-train --policy.type=awm_vla ($STEPS steps, batch $BATCH; ~$(( STEPS * 35 / 100 / 60 + 1 )) min on 2 cores)"
 start=$SECONDS
-train_policy awm_vla "$OUT/train" 0
+train_policy awm_vla "$OUT/train" 0 ${POLICY_FLAGS:-}
 TRAIN_S=$(( SECONDS - start ))
 took training "$start"
 # The budget in steps and in minutes: examples/act_same_minutes.sh gives ACT the same minutes.
